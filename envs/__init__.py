@@ -1,1 +1,20 @@
-"""Gymnasium + PyBullet replica of the CALVIN benchmark (scenes A-D), and the paper's real-robot task replicas."""
+"""Gymnasium + PyBullet replica of the CALVIN benchmark (scenes A-D).
+
+    import gymnasium as gym, envs
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+"""
+
+import gymnasium as gym
+
+from envs.chains import Chain, make_chains
+from envs.tasks import CALVIN_TASKS, completed_tasks, is_task_success, validate_tasks
+
+SCENE_NAMES = ("A", "B", "C", "D")
+ENV_IDS = tuple(f"CalvinReplica-{scene}-v0" for scene in SCENE_NAMES)
+
+for _scene, _env_id in zip(SCENE_NAMES, ENV_IDS):
+    if _env_id not in gym.registry:
+        gym.register(id=_env_id, entry_point="envs.calvin:make_calvin_env", kwargs={"scene": _scene})
+
+__all__ = ["CALVIN_TASKS", "Chain", "ENV_IDS", "SCENE_NAMES", "completed_tasks", "is_task_success", "make_chains",
+           "validate_tasks"]

@@ -1,0 +1,258 @@
+"""The CALVIN replica as a Gymnasium env: one episode is one instruction of a five-instruction chain.
+
+- ``terminated`` with reward 1 when the instruction's oracle fires (checked after every 30 Hz control step,
+  against the info taken when the subtask started, as CALVIN's evaluation does); ``truncated`` after 360 control
+  steps; reward 0 otherwise.
+- ``reset()`` without a seed continues the chain from the current physical state after a success (CALVIN's
+  protocol: no reset between subtasks), and otherwise starts the next chain. ``reset(options={"chain": k})``
+  starts evaluation chain k of ``envs.make_chains(1000)``.
+- ``action_chunk=K`` gives the chunk-level env (``envs.chunk.ActionChunkEnv``): one step runs K control steps
+  open-loop and renders once.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.chains import initial_scene_obs, make_chains
+from envs.language import LANG_DIM, embed_instruction, instruction_for
+from envs.robot import Panda
+from envs.scene import BLOCK_Z, PLANK_TOP, PlayTable, contacts
+from envs.scene_configs import scene_config
+from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
+from envs.tasks import is_task_success
+
+EP_LEN = 360  # control steps per subtask (12 s at 30 Hz), CALVIN's EP_LEN
+N_EVAL_CHAINS = 1000
+OBS_MODES = ("rgb", "state")
+ACTION_MODES = ("relative", "absolute")
+CHAIN_SPLITS = ("train", "eval")
+RESET_OPTIONS = ("chain",)
+# Absolute actions: TCP position inside a box around the table, Euler angles, gripper.
+ABS_LOW = np.array([-0.7, -0.8, 0.25, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
+ABS_HIGH = np.array([0.7, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.float32)
+
+
+def _choice(name: str, value, allowed) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r}: expected one of {list(allowed)}")
+    return value
+
+
+class CalvinReplicaEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        scene: str = "D",
+        obs_mode: str = "rgb",
+        static_resolution: int = 64,
+        gripper_resolution: int = 64,
+        action_mode: str = "relative",
+        chains: str = "train",
+        render_mode: str | None = None,
+    ):
+        self.cfg = scene_config(scene)
+        self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
+        self.action_mode = _choice("action_mode", action_mode, ACTION_MODES)
+        self.chain_split = _choice("chains", chains, CHAIN_SPLITS)
+        self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
+        static_resolution = check_resolution("static_resolution", static_resolution)
+        gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
+
+        self.p = make_client()
+        self.table = PlayTable(self.p, self.cfg)
+        self.robot = Panda(self.p)
+        self._base_state = self.p.saveState()
+        self.static_camera = Camera(self.p, static_resolution, STATIC_CAMERA["fov"], STATIC_CAMERA["near"],
+                                    STATIC_CAMERA["far"])
+        self.gripper_camera = Camera(self.p, gripper_resolution, **GRIPPER_CAMERA)
+
+        obs = {
+            "robot_obs": spaces.Box(-np.inf, np.inf, (15,), np.float32),
+            "scene_obs": spaces.Box(-np.inf, np.inf, (24,), np.float32),
+            "lang": spaces.Box(-1.0, 1.0, (LANG_DIM,), np.float32),
+        }
+        if self.obs_mode == "rgb":
+            obs["rgb_static"] = spaces.Box(0, 255, (static_resolution, static_resolution, 3), np.uint8)
+            obs["rgb_gripper"] = spaces.Box(0, 255, (gripper_resolution, gripper_resolution, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        if self.action_mode == "relative":
+            self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
+        else:
+            self.action_space = spaces.Box(ABS_LOW, ABS_HIGH, dtype=np.float32)
+
+        self._eval_chains = None
+        self._train_chains, self._train_seed, self._train_pos = None, None, 0
+        self.chain = None
+        self.chain_id = None
+        self.subtask_index = 0
+        self.instruction = ""
+        self._lang = np.zeros(LANG_DIM, np.float32)
+        self._start_info = None
+        self._steps = 0
+        self._last_success = False
+
+    # --- chains ------------------------------------------------------------------------------------------------
+    @property
+    def eval_chains(self):
+        if self._eval_chains is None:
+            self._eval_chains = make_chains(N_EVAL_CHAINS)
+        return self._eval_chains
+
+    def _next_train_chain(self):
+        if self._train_chains is None or self._train_pos >= len(self._train_chains):
+            if self._train_seed is None:
+                self._train_seed = int(self.np_random.integers(2**31 - 1))
+            else:
+                self._train_seed += 1
+            self._train_chains, self._train_pos = make_chains(N_EVAL_CHAINS, seed=self._train_seed), 0
+        chain = self._train_chains[self._train_pos]
+        self._train_pos += 1
+        return chain
+
+    @property
+    def task(self) -> str:
+        return self.chain.tasks[self.subtask_index]
+
+    # --- gymnasium API -----------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        chain_k = self._check_options(options)
+        super().reset(seed=seed)
+        if seed is not None:
+            self._train_chains, self._train_seed = None, int(self.np_random.integers(2**31 - 1))
+        continue_chain = (
+            chain_k is None and seed is None and self.chain is not None and self._last_success
+            and self.subtask_index + 1 < len(self.chain.tasks)
+        )
+        if continue_chain:
+            self.subtask_index += 1
+        else:
+            if chain_k is not None:
+                self.chain, self.chain_id, split = self.eval_chains[chain_k], chain_k, "eval"
+            elif self.chain_split == "eval":
+                self.chain_id = 0 if self.chain_id is None else (self.chain_id + 1) % N_EVAL_CHAINS
+                self.chain, split = self.eval_chains[self.chain_id], "eval"
+            else:
+                self.chain, split = self._next_train_chain(), "train"
+                self.chain_id = self.chain.index
+            self._split = split
+            self.subtask_index = 0
+            self._set_physical_state(self.chain.initial_state)
+        rng = self.np_random if self._split == "train" else None
+        self.instruction = instruction_for(self.task, split=self._split, rng=rng)
+        self._lang = embed_instruction(self.instruction)
+        self._start_info = self.get_info()
+        self._steps, self._last_success = 0, False
+        return self._observation(render=self.obs_mode == "rgb"), self._step_info()
+
+    def step(self, action):
+        action = self._check_action(action, self.action_space.shape)
+        success = self.control_step(action)
+        return self._transition(success, render=self.obs_mode == "rgb")
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.render_static()
+        return None
+
+    def close(self):
+        if getattr(self, "p", None) is not None:
+            self.p.disconnect()
+            self.p = None
+
+    # --- internals shared with the chunk env -------------------------------------------------------------------
+    def control_step(self, action: np.ndarray) -> bool:
+        """One 30 Hz step: the action, 8 physics substeps, the lights, then the active subtask's oracle."""
+        if self.chain is None:
+            raise RuntimeError("call reset() before step()")
+        if self.action_mode == "relative":
+            self.robot.apply_relative_action(np.clip(action, -1.0, 1.0))
+        else:
+            action = np.clip(action, ABS_LOW, ABS_HIGH)
+            self.robot.apply_absolute_action(action[:3], action[3:6], action[6])
+        for _ in range(SUBSTEPS):
+            self.p.stepSimulation()
+        self.table.update_lights()
+        self._steps += 1
+        self._last_success = is_task_success(self.task, self._start_info, self.get_info())
+        return self._last_success
+
+    def _transition(self, success: bool, render: bool):
+        truncated = not success and self._steps >= EP_LEN
+        obs = self._observation(render=render)
+        return obs, float(success), bool(success), bool(truncated), self._step_info()
+
+    def _check_action(self, action, shape) -> np.ndarray:
+        array = np.asarray(action)
+        if array.dtype.kind not in "fiu" or array.dtype == np.bool_:
+            raise ValueError(f"action dtype {array.dtype} is not numeric; expected float32 of shape {shape}")
+        if array.shape != shape:
+            raise ValueError(f"action shape {array.shape} does not match the action space shape {shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"action contains NaN or infinite values: {array.tolist()}")
+        return array.astype(np.float64)
+
+    def _check_options(self, options) -> int | None:
+        if options is None:
+            return None
+        if not isinstance(options, dict):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; expected keys among {list(RESET_OPTIONS)}")
+        k = options.get("chain")
+        if k is None:
+            return None
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < N_EVAL_CHAINS:
+            raise ValueError(f"options['chain']={k!r}: expected an int in [0, {N_EVAL_CHAINS - 1}]")
+        return int(k)
+
+    def _set_physical_state(self, symbolic_state) -> None:
+        slots = {side: (self.cfg.compartment_center(side), 0.0924, PLANK_TOP + 0.02)
+                 for side in ("slider_left", "slider_right")}
+        robot_obs, scene_obs = initial_scene_obs(dict(symbolic_state), slider_slots=slots)
+        self.p.restoreState(self._base_state)
+        self.table.reset(scene_obs)
+        self.robot.reset(robot_obs)
+
+    def get_info(self) -> dict:
+        """CALVIN's info: robot_info and scene_info, what the task oracles compare."""
+        return {
+            "robot_info": {"uid": self.robot.uid, "contacts": contacts(self.p, self.robot.uid)},
+            "scene_info": self.table.info(),
+        }
+
+    def _step_info(self) -> dict:
+        return {
+            "task": self.task, "instruction": self.instruction, "chain_id": self.chain_id,
+            "chain_split": self._split, "subtask_index": self.subtask_index, "is_success": self._last_success,
+            "steps": self._steps,
+        }
+
+    def render_static(self) -> np.ndarray:
+        c = STATIC_CAMERA
+        return self.static_camera.render(c["eye"], c["target"], c["up"])
+
+    def _observation(self, render: bool) -> dict:
+        obs = {
+            "robot_obs": self.robot.observation().astype(np.float32),
+            "scene_obs": self.table.observation().astype(np.float32),
+            "lang": self._lang.copy(),
+        }
+        if render:
+            obs["rgb_static"] = self.render_static()
+            obs["rgb_gripper"] = self.gripper_camera.render(*self.robot.gripper_camera_pose())
+        return obs
+
+
+def make_calvin_env(action_chunk: int | None = None, **kwargs) -> gym.Env:
+    """Entry point of ``CalvinReplica-{A,B,C,D}-v0``: the 7-D env, or the chunk env when ``action_chunk`` is set."""
+    env = CalvinReplicaEnv(**kwargs)
+    if action_chunk is None:
+        return env
+    from envs.chunk import ActionChunkEnv
+
+    return ActionChunkEnv(env, action_chunk)

@@ -1,0 +1,50 @@
+"""A thin PyBullet wrapper: one headless client per env, CALVIN's physics settings, TinyRenderer cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+PHYSICS_HZ, CONTROL_HZ = 240, 30
+SUBSTEPS = PHYSICS_HZ // CONTROL_HZ  # CALVIN's action_repeat = 8
+
+# CALVIN's static camera (calvin_spec.md §3).
+STATIC_CAMERA = dict(eye=(2.871459, -2.166602, 2.555160), target=(-0.026242, -0.030233, 0.392000),
+                     up=(0.404140, 0.226298, 0.886262), fov=10.0, near=0.01, far=10.0)
+GRIPPER_CAMERA = dict(fov=75.0, near=0.01, far=2.0)
+MIN_RESOLUTION, MAX_RESOLUTION = 16, 512
+
+
+def make_client() -> bullet_client.BulletClient:
+    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+    client.setTimeStep(1.0 / PHYSICS_HZ)
+    client.setGravity(0, 0, -9.8)
+    # The floor collides but is not drawn: a drawn floor fills every pixel and doubles TinyRenderer's time.
+    client.createMultiBody(0, client.createCollisionShape(pybullet.GEOM_PLANE), -1, (0, 0, 0))
+    return client
+
+
+def check_resolution(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not (
+        MIN_RESOLUTION <= value <= MAX_RESOLUTION
+    ):
+        raise ValueError(f"{name}={value!r}: camera resolution must be an int in [{MIN_RESOLUTION}, {MAX_RESOLUTION}]")
+    return int(value)
+
+
+class Camera:
+    """A pinhole camera rendered with TinyRenderer (CPU); the projection is fixed, the view may move."""
+
+    def __init__(self, client, resolution: int, fov: float, near: float, far: float):
+        self.p, self.size = client, resolution
+        self.projection = client.computeProjectionMatrixFOV(fov, 1.0, near, far)
+
+    def render(self, eye, target, up) -> np.ndarray:
+        view = self.p.computeViewMatrix(eye, target, up)
+        _, _, rgba, _, _ = self.p.getCameraImage(
+            self.size, self.size, view, self.projection, renderer=pybullet.ER_TINY_RENDERER,
+            flags=pybullet.ER_NO_SEGMENTATION_MASK, shadow=0,
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(self.size, self.size, 4)[:, :, :3]
