@@ -26,6 +26,7 @@ from envs.tasks import is_task_success
 
 EP_LEN = 360  # control steps per subtask (12 s at 30 Hz), CALVIN's EP_LEN
 N_EVAL_CHAINS = 1000
+TRAIN_BLOCK = 192  # training chains are drawn in blocks of one chain per start state (~1 s a block)
 OBS_MODES = ("rgb", "state")
 ACTION_MODES = ("relative", "absolute")
 CHAIN_SPLITS = ("train", "eval")
@@ -108,7 +109,7 @@ class CalvinReplicaEnv(gym.Env):
                 self._train_seed = int(self.np_random.integers(2**31 - 1))
             else:
                 self._train_seed += 1
-            self._train_chains, self._train_pos = make_chains(N_EVAL_CHAINS, seed=self._train_seed), 0
+            self._train_chains, self._train_pos = make_chains(TRAIN_BLOCK, seed=self._train_seed), 0
         chain = self._train_chains[self._train_pos]
         self._train_pos += 1
         return chain
@@ -214,9 +215,31 @@ class CalvinReplicaEnv(gym.Env):
         slots = {side: (self.cfg.compartment_center(side), 0.0924, PLANK_TOP + 0.02)
                  for side in ("slider_left", "slider_right")}
         robot_obs, scene_obs = initial_scene_obs(dict(symbolic_state), slider_slots=slots)
-        self.p.restoreState(self._base_state)
-        self.table.reset(scene_obs)
-        self.robot.reset(robot_obs)
+        if symbolic_state["slider"] == "left":  # CALVIN's 0.28 is scene D's full travel; other scenes differ
+            scene_obs[0] = self.cfg.slide_max
+        self.set_state(robot_obs, scene_obs)
+
+    def set_state(self, robot_obs: np.ndarray | None = None, scene_obs: np.ndarray | None = None) -> None:
+        """Put the robot (CALVIN robot_obs, 15) and the scene (scene_obs, 24) in a given physical state.
+
+        ``None`` keeps that part as it is. Contacts are recomputed, so ``get_info()`` reads the new state at once.
+        """
+        if robot_obs is not None and np.shape(robot_obs) != (15,):
+            raise ValueError(f"robot_obs must have shape (15,), got {np.shape(robot_obs)}")
+        if scene_obs is not None and np.shape(scene_obs) != (24,):
+            raise ValueError(f"scene_obs must have shape (24,), got {np.shape(scene_obs)}")
+        if robot_obs is not None and scene_obs is not None:
+            self.p.restoreState(self._base_state)
+            # restoreState keeps contact manifolds of pairs that still overlap; parting the blocks from everything
+            # for one collision pass drops them, so an episode does not depend on the one before it.
+            for k, uid in enumerate(self.table.blocks.values()):
+                self.p.resetBasePositionAndOrientation(uid, (5.0 + k, 5.0, 5.0), (0, 0, 0, 1))
+            self.p.performCollisionDetection()
+        if scene_obs is not None:
+            self.table.reset(np.asarray(scene_obs, dtype=np.float64))
+        if robot_obs is not None:
+            self.robot.reset(np.asarray(robot_obs, dtype=np.float64))
+        self.p.performCollisionDetection()
 
     def get_info(self) -> dict:
         """CALVIN's info: robot_info and scene_info, what the task oracles compare."""

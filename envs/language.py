@@ -36,6 +36,8 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
+from envs.cache import cache_dir as envs_cache_dir
+
 __all__ = [
     "LANG_DIM",
     "MODEL_NAME",
@@ -340,6 +342,7 @@ def _build() -> tuple[dict[str, tuple[str, ...]], dict[str, str]]:
 
 
 TRAIN_INSTRUCTIONS, EVAL_INSTRUCTIONS = _build()
+_KNOWN = frozenset(s for group in TRAIN_INSTRUCTIONS.values() for s in group) | frozenset(EVAL_INSTRUCTIONS.values())
 
 
 def instruction_for(task: str, split: str = "train", rng: Optional[np.random.Generator] = None) -> str:
@@ -366,10 +369,9 @@ def instruction_for(task: str, split: str = "train", rng: Optional[np.random.Gen
 # --------------------------------------------------------------------------
 
 def cache_dir() -> Path:
-    """Folder holding this model's cached embeddings (read from the env each
-    call, so tests can redirect it with monkeypatch)."""
-    root = os.environ.get("TEMPO_SB3_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tempo_sb3")
-    return Path(root) / MODEL_NAME
+    """Folder holding this model's cached embeddings (``$TEMPO_SB3_CACHE`` is read on each call, so tests can
+    redirect it with monkeypatch)."""
+    return envs_cache_dir(MODEL_NAME)
 
 
 def _model_path() -> Path:
@@ -519,6 +521,18 @@ def get_encoder() -> SentenceEncoder:
         return _SHARED
 
 
+def all_instructions() -> list[str]:
+    """Every training paraphrase and held-out instruction, in task order."""
+    return [s for task in TASK_NAMES for s in (*TRAIN_INSTRUCTIONS[task], EVAL_INSTRUCTIONS[task])]
+
+
 def embed_instruction(sentence: str) -> np.ndarray:
-    """Embed one instruction with the shared encoder -> (384,) float32."""
-    return get_encoder().encode_one(sentence)
+    """Embed one instruction with the shared encoder -> (384,) float32.
+
+    The first time a known instruction is asked for, all of them are embedded in one batch: the model load
+    (~10 s) is then paid once per machine, and every later process reads the disk cache.
+    """
+    encoder = get_encoder()
+    if sentence not in encoder._memory and encoder._read_disk(sentence) is None and sentence in _KNOWN:
+        encoder.encode(all_instructions())
+    return encoder.encode_one(sentence)

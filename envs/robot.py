@@ -31,6 +31,9 @@ MAX_REL_ORN = 0.05  # radians per unit of relative action
 FINGER_OPEN = 0.04
 ARM_FORCE, ARM_MAX_VELOCITY = 200.0, 2.0
 GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE, FINGER_MAX_VELOCITY = 2.0, 200.0, 1.0
+# The target TCP position stays inside this box over the table, cabinet and open drawer. CALVIN sets no bound; an
+# unbounded target drifts out of reach under random actions and the arm then flails (an extension, documented).
+WORKSPACE_LOW, WORKSPACE_HIGH = np.array((-0.45, -0.42, 0.30)), np.array((0.45, 0.20, 0.80))
 GRIPPER_CAMERA = {"xyz": (-0.1, 0.0, 0.0), "rpy": (1.3, 0.0, -1.57)}
 
 _WHITE, _GREY = "0.92 0.92 0.92 1", "0.25 0.25 0.27 1"
@@ -168,12 +171,13 @@ class Panda:
     # --- control -----------------------------------------------------------------------------------------------
     def apply_relative_action(self, action: np.ndarray) -> None:
         """CALVIN's rel_actions: accumulate on the target pose (use_target_pose), then IK and gripper."""
-        self.target_pos = self.target_pos + action[:3] * MAX_REL_POS
+        self.target_pos = np.clip(self.target_pos + action[:3] * MAX_REL_POS, WORKSPACE_LOW, WORKSPACE_HIGH)
         self.target_orn = wrap_angle(self.target_orn + action[3:6] * MAX_REL_ORN)
         self._move_to(self.target_pos, self.target_orn, action[6])
 
     def apply_absolute_action(self, position, euler, gripper) -> None:
-        self.target_pos, self.target_orn = np.asarray(position, float), wrap_angle(np.asarray(euler, float))
+        self.target_pos = np.clip(np.asarray(position, float), WORKSPACE_LOW, WORKSPACE_HIGH)
+        self.target_orn = wrap_angle(np.asarray(euler, float))
         self._move_to(self.target_pos, self.target_orn, gripper)
 
     def _move_to(self, position, euler, gripper) -> None:

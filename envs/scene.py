@@ -22,7 +22,7 @@ JOINT_FRICTION_FORCE = 4.0  # CALVIN's velocity/position motors on doors, button
 SWITCH_AXIS = (0.0, 0.5, 0.8660254)  # tilted 30 deg from vertical (CALVIN: rpy 2.618 about x); +q pushes it up
 LED_ON, BULB_ON, LIGHT_OFF = (0, 1, 0, 1), (1, 1, 0, 1), (1, 1, 1, 1)
 CABINET_Y = (0.03, 0.16)  # front and back of the sliding cabinet's compartments
-CABINET_TOP = 0.56
+CABINET_TOP = 0.62  # roof 0.62-0.64: tall enough for a tilted hand to reach a block inside
 BLOCK_FRICTION = dict(lateralFriction=0.7, spinningFriction=0.001)
 
 
