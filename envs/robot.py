@@ -164,8 +164,8 @@ class Panda:
     def observation(self) -> np.ndarray:
         """CALVIN's robot_obs: TCP xyz, TCP Euler, gripper width, 7 arm joints, last gripper action."""
         pos, orn = self.tcp_pose()
-        arm = [s[0] for s in self.p.getJointStates(self.uid, self.arm_joints)]
-        width = sum(s[0] for s in self.p.getJointStates(self.uid, self.finger_joints))
+        q = [s[0] for s in self.p.getJointStates(self.uid, self.arm_joints + self.finger_joints)]
+        arm, width = q[:7], q[7] + q[8]
         return np.concatenate([pos, orn, [width], arm, [self.gripper_action]])
 
     # --- control -----------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ SWITCH_AXIS = (0.0, 0.5, 0.8660254)  # tilted 30 deg from vertical (CALVIN: rpy 
 LED_ON, BULB_ON, LIGHT_OFF = (0, 1, 0, 1), (1, 1, 0, 1), (1, 1, 1, 1)
 CABINET_Y = (0.03, 0.16)  # front and back of the sliding cabinet's compartments
 CABINET_TOP = 0.62  # roof 0.62-0.64: tall enough for a tilted hand to reach a block inside
+ARTICULATED = ("base__slide", "base__drawer", "base__button", "base__switch")  # scene_obs[0:4] order
 BLOCK_FRICTION = dict(lateralFriction=0.7, spinningFriction=0.001)
 
 
@@ -122,6 +123,7 @@ class PlayTable:
             info = bullet.getJointInfo(self.uid, j)
             self.links[info[12].decode()] = j
             self.joints[info[1].decode()] = j
+        self._articulated = [self.joints[name] for name in ARTICULATED]
         self.blocks = {}
         for color in BLOCKS:
             uid = bullet.loadURDF(str(block_urdf(color, cfg.block_sizes[color]).write()), (0, 0, 1))
@@ -139,17 +141,20 @@ class PlayTable:
         self.p.setJointMotorControl2(self.uid, self.joints["base__button"], self.p.POSITION_CONTROL,
                                      targetPosition=0, force=JOINT_FRICTION_FORCE)
 
-    def joint_state(self, name: str) -> float:
-        return self.p.getJointState(self.uid, self.joints[name])[0]
+    def articulation(self) -> dict[str, float]:
+        """Positions of the slider, drawer, button and switch, read in one call."""
+        states = self.p.getJointStates(self.uid, self._articulated)
+        return dict(zip(ARTICULATED, (s[0] for s in states)))
 
     # --- lights ------------------------------------------------------------------------------------------------
     def update_lights(self) -> None:
         """Run after each env step's physics (CALVIN's scene.step())."""
-        pressed = self.joint_state("base__button") > BUTTON_PRESSED
+        q = self.articulation()
+        pressed = q["base__button"] > BUTTON_PRESSED
         if pressed and not self._button_was_pressed:
             self._set_light("led", 1 - self.lights["led"])
         self._button_was_pressed = pressed
-        bulb = int(self.joint_state("base__switch") > SWITCH_ON)
+        bulb = int(q["base__switch"] > SWITCH_ON)
         if bulb != self.lights["lightbulb"]:
             self._set_light("lightbulb", bulb)
 
@@ -162,7 +167,7 @@ class PlayTable:
     # --- state -------------------------------------------------------------------------------------------------
     def reset(self, scene_obs: np.ndarray) -> None:
         """Set doors, button, switch, lights and blocks from CALVIN's 24-D scene_obs."""
-        for i, name in enumerate(("base__slide", "base__drawer", "base__button", "base__switch")):
+        for i, name in enumerate(ARTICULATED):
             self.p.resetJointState(self.uid, self.joints[name], float(scene_obs[i]))
         # CALVIN HEAD: lights first, then the button is synced to its own position (no toggle on the first step).
         self._set_light("lightbulb", int(scene_obs[4] > 0.5))
@@ -176,8 +181,7 @@ class PlayTable:
 
     def observation(self) -> np.ndarray:
         """CALVIN's scene_obs: slider, drawer, button, switch, bulb, LED, then red, blue, pink (xyz, Euler)."""
-        joints = [self.joint_state(n) for n in ("base__slide", "base__drawer", "base__button", "base__switch")]
-        obs = joints + [self.lights["lightbulb"], self.lights["led"]]
+        obs = list(self.articulation().values()) + [self.lights["lightbulb"], self.lights["led"]]
         for color in BLOCKS:
             pos, orn = self.p.getBasePositionAndOrientation(self.blocks[f"block_{color}"])
             obs += list(pos) + list(self.p.getEulerFromQuaternion(orn))
@@ -205,6 +209,7 @@ class PlayTable:
 
     def info(self) -> dict:
         """CALVIN's scene_info: what the task oracles read."""
+        q = self.articulation()
         movable = {}
         for name, uid in self.blocks.items():
             pos, orn = self.p.getBasePositionAndOrientation(uid)
@@ -216,9 +221,9 @@ class PlayTable:
         return {
             "fixed_objects": {"table": {"uid": self.uid, "links": dict(self.links)}},
             "movable_objects": movable,
-            "doors": {n: {"current_state": self.joint_state(n)} for n in ("base__slide", "base__drawer")},
-            "buttons": {"base__button": {"joint_state": self.joint_state("base__button")}},
-            "switches": {"base__switch": {"joint_state": self.joint_state("base__switch")}},
+            "doors": {n: {"current_state": q[n]} for n in ("base__slide", "base__drawer")},
+            "buttons": {"base__button": {"joint_state": q["base__button"]}},
+            "switches": {"base__switch": {"joint_state": q["base__switch"]}},
             "lights": {name: {"logical_state": state} for name, state in self.lights.items()},
         }
 

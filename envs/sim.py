@@ -16,13 +16,26 @@ GRIPPER_CAMERA = dict(fov=75.0, near=0.01, far=2.0)
 MIN_RESOLUTION, MAX_RESOLUTION = 16, 512
 
 
-def make_client() -> bullet_client.BulletClient:
-    client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+class Client(bullet_client.BulletClient):
+    """BulletClient that binds each pybullet function to its client id once, not on every call (~25% of a
+    state-mode step went to BulletClient's per-call lookup)."""
+
+    def __getattr__(self, name):
+        attribute = super().__getattr__(name)
+        if callable(attribute):
+            self.__dict__[name] = attribute
+        return attribute
+
+
+def make_client() -> Client:
+    client = Client(connection_mode=pybullet.DIRECT)
     client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
     client.setTimeStep(1.0 / PHYSICS_HZ)
     client.setGravity(0, 0, -9.8)
-    # The floor collides but is not drawn: a drawn floor fills every pixel and doubles TinyRenderer's time.
-    client.createMultiBody(0, client.createCollisionShape(pybullet.GEOM_PLANE), -1, (0, 0, 0))
+    # The floor collides but is not drawn (TinyRenderer skips alpha 0; without a visual shape it would draw the
+    # collision plane): a drawn floor fills every pixel and doubles the render time.
+    floor = client.createMultiBody(0, client.createCollisionShape(pybullet.GEOM_PLANE), -1, (0, 0, 0))
+    client.changeVisualShape(floor, -1, rgbaColor=(0, 0, 0, 0))
     return client
 
 
