@@ -1,0 +1,41 @@
+"""CALVIN's long-horizon metrics on hand-made results, and the chain runner on the real env."""
+
+import gymnasium as gym
+import pytest
+
+import envs  # noqa: F401
+from tempo_sb3.evaluation import ChainResult, RandomPolicy, run_chains, summarize
+
+TASKS = ("open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block")
+
+
+def test_sr_and_avg_len_on_hand_made_results():
+    results = [ChainResult(i, TASKS, s) for i, s in enumerate([0, 1, 2, 5, 5, 3, 0, 4])]
+    summary = summarize(results)
+    # SR_k = share of chains with >= k consecutive successes.
+    assert summary["sr"] == pytest.approx([6 / 8, 5 / 8, 4 / 8, 3 / 8, 2 / 8])
+    assert summary["avg_len"] == pytest.approx(20 / 8)
+    assert summary["avg_len"] == pytest.approx(sum(summary["sr"]))
+    # Attempts: a chain that scores s attempted its first min(s + 1, 5) tasks.
+    assert summary["per_task"]["open_drawer"] == {"success_rate": 6 / 8, "count": 8}
+    assert summary["per_task"]["turn_on_led"] == {"success_rate": 5 / 6, "count": 6}
+    assert summary["per_task"]["stack_block"] == {"success_rate": 2 / 3, "count": 3}
+
+
+def test_summarize_rejects_empty():
+    with pytest.raises(ValueError, match="no chain results"):
+        summarize([])
+
+
+def test_same_seed_gives_the_same_table():
+    def run(seed):
+        env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, chains="eval")
+        results = run_chains(env, RandomPolicy(env.action_space, seed=seed), range(3), progress=False)
+        env.close()
+        return results
+
+    a, b = run(3), run(3)
+    assert summarize(a) == summarize(b) and [r.steps for r in a] == [r.steps for r in b]
+    for r in a:  # a chain ends on a failed subtask that used all 360 steps, or after 5 successes
+        assert r.successes == 5 or r.steps[-1] == 360
+        assert len(r.steps) == min(r.successes + 1, 5)
