@@ -16,13 +16,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.chains import initial_scene_obs, make_chains
+from envs.chains import Chain, initial_scene_obs, make_chains
 from envs.language import LANG_DIM, embed_instruction, instruction_for
 from envs.robot import Panda
 from envs.scene import BLOCK_Z, PLANK_TOP, PlayTable, contacts
 from envs.scene_configs import scene_config
 from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
-from envs.tasks import is_task_success
+from envs.tasks import is_task_success, validate_tasks
 
 EP_LEN = 360  # control steps per subtask (12 s at 30 Hz), CALVIN's EP_LEN
 N_EVAL_CHAINS = 1000
@@ -144,6 +144,23 @@ class CalvinReplicaEnv(gym.Env):
             self._set_physical_state(self.chain.initial_state)
         rng = self.np_random if self._split == "train" else None
         self.instruction = instruction_for(self.task, split=self._split, rng=rng)
+        self._lang = embed_instruction(self.instruction)
+        self._start_info = self.get_info()
+        self._steps, self._last_success = 0, False
+        return self._observation(render=self.obs_mode == "rgb"), self._step_info()
+
+    def start_task(self, task: str, instruction: str | None = None):
+        """Make ``task`` the active instruction from the current physical state, without a reset.
+
+        For play-style data collection (chaining subtasks freely) and single-task use. Returns ``(obs, info)``
+        like ``reset``; the next ``reset()`` starts a new chain.
+        """
+        (task,) = validate_tasks([task])
+        if self.chain is None:
+            raise RuntimeError("call reset() before start_task()")
+        self.chain = Chain(initial_state=dict(self.chain.initial_state), tasks=(task,), index=-1)
+        self.chain_id, self.subtask_index, self._split = -1, 0, "train"
+        self.instruction = instruction or instruction_for(task, split="train", rng=self.np_random)
         self._lang = embed_instruction(self.instruction)
         self._start_info = self.get_info()
         self._steps, self._last_success = 0, False

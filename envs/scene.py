@@ -23,6 +23,12 @@ SWITCH_AXIS = (0.0, 0.5, 0.8660254)  # tilted 30 deg from vertical (CALVIN: rpy 
 LED_ON, BULB_ON, LIGHT_OFF = (0, 1, 0, 1), (1, 1, 0, 1), (1, 1, 1, 1)
 CABINET_Y = (0.03, 0.16)  # front and back of the sliding cabinet's compartments
 CABINET_TOP = 0.62  # roof 0.62-0.64: tall enough for a tilted hand to reach a block inside
+# Link-local geometry the scripted experts aim at (centre, full size), shared with the URDF below.
+DRAWER_SIZE = (0.45, 0.33, 0.11)  # w, d, h of the tray
+DRAWER_KNOB = ((0.0, -DRAWER_SIZE[1] / 2 - 0.03, 0.03), (0.02, 0.06, 0.02))  # sticks out 6 cm toward the robot
+SLIDE_HANDLE_SIZE = (0.016, 0.025, 0.05)  # on the door's front; its x offset depends on the scene
+SWITCH_LEVER = ((0.0, -0.0175, 0.0), (0.03, 0.035, 0.02))
+SWITCH_COLUMN_TOP = 0.50  # low, so that a hand pushing the lever passes above it
 ARTICULATED = ("base__slide", "base__drawer", "base__button", "base__switch")  # scene_obs[0:4] order
 BLOCK_FRICTION = dict(lateralFriction=0.7, spinningFriction=0.001)
 
@@ -52,7 +58,7 @@ def build_table_urdf(cfg: SceneConfig) -> UrdfBuilder:
         _box_between(((left + right) / 2 - 0.01, y0, TABLE_TOP), ((left + right) / 2 + 0.01, y1, CABINET_TOP), body),
         _box_between((cab_lo, y0, CABINET_TOP), (cab_hi, y1, CABINET_TOP + 0.02), body),  # cabinet roof
         _box_between((-0.44, y1, TABLE_TOP), (0.44, 0.18, 0.64), body),  # back wall carrying LED and bulb
-        _box_between((sx - 0.04, 0.075, TABLE_TOP), (sx + 0.04, y1, 0.62), body),  # switch column
+        _box_between((sx - 0.04, 0.075, TABLE_TOP), (sx + 0.04, y1, SWITCH_COLUMN_TOP), body),  # switch column
         _box_between((cfg.button[0] - 0.035, cfg.button[1] - 0.035, TABLE_TOP),
                      (cfg.button[0] + 0.035, cfg.button[1] + 0.035, TABLE_TOP + 0.006), grey),  # button base
         _box_between((cfg.drawer_x - 0.245, -0.16, TABLE_TOP - 0.16), (cfg.drawer_x - 0.235, 0.16, TABLE_TOP - 0.04),
@@ -66,15 +72,15 @@ def build_table_urdf(cfg: SceneConfig) -> UrdfBuilder:
     urdf.link("plank_link", [_box_between((cab_lo + 0.02, y0, TABLE_TOP), (cab_hi - 0.02, y1, PLANK_TOP), body)])
     urdf.joint("base__plank", "fixed", "base_link", "plank_link", (0, 0, 0))
     # Sliding door, in front of the cabinet; covers the right compartment at q = 0 and moves toward -x.
-    door_dx = right - cfg.slide_x
+    door_dx = slide_handle_center(cfg)[0]
     urdf.link("slide_link", [
         _box_between((door_dx - 0.13, -0.005, -0.055), (door_dx + 0.13, 0.005, 0.055), wood),
-        _box_between((door_dx - 0.008, -0.03, -0.025), (door_dx + 0.008, -0.005, 0.025), grey),  # handle
+        ("box", slide_handle_center(cfg), SLIDE_HANDLE_SIZE, grey),
     ], mass=1.54, inertia=(0.01, 0.01, 0.01))
     urdf.joint("base__slide", "prismatic", "base_link", "slide_link", (cfg.slide_x, y0 - 0.01, 0.50),
                axis=(-1, 0, 0), limits=(0, cfg.slide_max))
     # Drawer: an open tray under the table top; +q pulls it toward the robot (-y).
-    w, d, h, t = 0.45, 0.33, 0.11, 0.01
+    (w, d, h), t = DRAWER_SIZE, 0.01
     floor = TABLE_TOP - 0.045 - h
     urdf.link("drawer_link", [
         _box_between((-w / 2, -d / 2, 0), (w / 2, d / 2, t), wood),
@@ -82,16 +88,14 @@ def build_table_urdf(cfg: SceneConfig) -> UrdfBuilder:
         _box_between((-w / 2, d / 2 - t, 0), (w / 2, d / 2, h - 0.01), wood),
         _box_between((-w / 2, -d / 2, 0), (-w / 2 + t, d / 2, h - 0.01), wood),
         _box_between((w / 2 - t, -d / 2, 0), (w / 2, d / 2, h - 0.01), wood),
-        _box_between((-0.06, -d / 2 - 0.03, 0.05), (0.06, -d / 2 - 0.015, 0.065), grey),  # handle bar
-        _box_between((-0.06, -d / 2 - 0.03, 0.05), (-0.045, -d / 2, 0.065), grey),
-        _box_between((0.045, -d / 2 - 0.03, 0.05), (0.06, -d / 2, 0.065), grey),
+        ("box", *DRAWER_KNOB, grey),
     ], mass=4.23, inertia=(0.05, 0.05, 0.05))
     urdf.joint("base__drawer", "prismatic", "base_link", "drawer_link", (cfg.drawer_x, -0.18 + d / 2, floor),
                axis=(0, -1, 0), limits=(0, DRAWER_MAX))
     urdf.link("button_link", [("cylinder", (0, 0, 0), (0.022, 0.02), dark)], mass=0.154, inertia=(1e-4,) * 3)
     urdf.joint("base__button", "prismatic", "base_link", "button_link", cfg.button, axis=(0, 0, -1),
                limits=(0, BUTTON_MAX))
-    urdf.link("switch_link", [_box_between((-0.015, -0.035, -0.01), (0.015, 0.0, 0.01), grey)],
+    urdf.link("switch_link", [("box", *SWITCH_LEVER, grey)],
               mass=0.239, inertia=(1e-4,) * 3)
     urdf.joint("base__switch", "prismatic", "base_link", "switch_link", (sx, 0.075, sz), axis=SWITCH_AXIS,
                limits=(0, SWITCH_MAX))
@@ -102,6 +106,11 @@ def build_table_urdf(cfg: SceneConfig) -> UrdfBuilder:
     urdf.link("light_link", [("box", (0, 0, 0), (0.04, 0.04, 0.04), LIGHT_OFF)], visual_only=(0,))
     urdf.joint("base__light", "fixed", "base_link", "light_link", (bulb_x, bulb_y, 0.648))
     return urdf
+
+
+def slide_handle_center(cfg: SceneConfig) -> tuple[float, float, float]:
+    """Door handle centre in the slide link's frame: over the right compartment at q = 0."""
+    return (cfg.compartment_center("slider_right") - cfg.slide_x, -0.005 - SLIDE_HANDLE_SIZE[1] / 2, 0.0)
 
 
 def block_urdf(color: str, size: str) -> UrdfBuilder:

@@ -1,0 +1,3 @@
+"""Scripted skills: TODO family."""
+
+SKILLS = {}

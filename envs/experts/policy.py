@@ -1,0 +1,39 @@
+"""The scripted expert as a policy: one skill per subtask, driven through the 7-D relative action interface."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.experts import articulated, blocks, containers
+from envs.experts.motion import servo_action
+
+SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **containers.SKILLS}
+
+
+class ScriptedExpert:
+    """``expert(obs) -> action (7,)`` for the env's current subtask, re-planned at each ``reset()``.
+
+    ``env`` is the 7-D CalvinReplica env (wrapped or not). Once a skill has finished, the expert holds its pose.
+    """
+
+    def __init__(self, env):
+        self.env = env.unwrapped
+        self._task, self._script, self._gripper = None, None, 1.0
+
+    def reset(self) -> None:
+        self._task = self.env.task
+        if self._task not in SKILLS:
+            raise ValueError(f"no scripted expert for task {self._task!r}")
+        self._script = SKILLS[self._task](self.env)
+        self._gripper = float(self.env.robot.gripper_action)
+
+    def __call__(self, obs=None) -> np.ndarray:
+        if self._script is None or self._task != self.env.task:
+            self.reset()
+        try:
+            action = next(self._script)
+        except StopIteration:
+            robot = self.env.robot
+            return servo_action(self.env, robot.target_pos, robot.target_orn, self._gripper)
+        self._gripper = float(action[6])
+        return action
