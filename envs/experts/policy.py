@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.experts import articulated, blocks, containers
+from envs.experts import articulated, blocks, cabinet, pick_place
 from envs.experts.motion import servo_action
 
-SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **containers.SKILLS}
+SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
 
 
 class ScriptedExpert:

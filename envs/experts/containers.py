@@ -1,3 +1,0 @@
-"""Scripted skills: TODO family."""
-
-SKILLS = {}

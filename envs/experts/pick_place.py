@@ -1,0 +1,3 @@
+"""Scripted skills: in progress."""
+
+SKILLS = {}
