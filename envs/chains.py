@@ -33,6 +33,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from envs.tasks import CALVIN_TASKS
+
 EVAL_TABLE = Path(__file__).parent / "data" / "calvin_eval_chains.json"
 
 __all__ = [
@@ -50,44 +52,9 @@ __all__ = [
 CHAIN_LENGTH = 5
 NUM_EVAL_CHAINS = 1000
 
-# Order of CALVIN's ``tasks`` dict: np.random.choice draws from it, so the
-# order is part of what makes the evaluation chains reproducible.
-CHAIN_TASK_NAMES: tuple[str, ...] = (
-    "rotate_red_block_right",
-    "rotate_red_block_left",
-    "rotate_blue_block_right",
-    "rotate_blue_block_left",
-    "rotate_pink_block_right",
-    "rotate_pink_block_left",
-    "push_red_block_right",
-    "push_red_block_left",
-    "push_blue_block_right",
-    "push_blue_block_left",
-    "push_pink_block_right",
-    "push_pink_block_left",
-    "move_slider_left",
-    "move_slider_right",
-    "open_drawer",
-    "close_drawer",
-    "lift_red_block_table",
-    "lift_red_block_slider",
-    "lift_red_block_drawer",
-    "lift_blue_block_table",
-    "lift_blue_block_slider",
-    "lift_blue_block_drawer",
-    "lift_pink_block_table",
-    "lift_pink_block_slider",
-    "lift_pink_block_drawer",
-    "place_in_slider",
-    "place_in_drawer",
-    "stack_block",
-    "unstack_block",
-    "turn_on_lightbulb",
-    "turn_off_lightbulb",
-    "turn_on_led",
-    "turn_off_led",
-    "push_into_drawer",
-)
+# Order of CALVIN's ``tasks`` dict in multistep_sequences.py: np.random.choice draws from it, so the order is part
+# of what makes the evaluation chains reproducible. It is the task file's order too (tests/test_chains.py checks).
+CHAIN_TASK_NAMES: tuple[str, ...] = CALVIN_TASKS
 
 _COLORS = ("red", "blue", "pink")
 

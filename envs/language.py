@@ -37,6 +37,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from envs.cache import cache_dir as envs_cache_dir
+from envs.tasks import CALVIN_TASKS
 
 __all__ = [
     "LANG_DIM",
@@ -56,44 +57,7 @@ LANG_DIM = 384
 MODEL_NAME = "all-MiniLM-L6-v2"
 SPLITS = ("train", "eval")
 
-# Kept here on purpose (not imported): this module must stay importable on its
-# own, and the task-definition module may import *us*.
-TASK_NAMES: tuple[str, ...] = (
-    "rotate_red_block_right",
-    "rotate_red_block_left",
-    "rotate_blue_block_right",
-    "rotate_blue_block_left",
-    "rotate_pink_block_right",
-    "rotate_pink_block_left",
-    "push_red_block_right",
-    "push_red_block_left",
-    "push_blue_block_right",
-    "push_blue_block_left",
-    "push_pink_block_right",
-    "push_pink_block_left",
-    "move_slider_left",
-    "move_slider_right",
-    "open_drawer",
-    "close_drawer",
-    "lift_red_block_table",
-    "lift_red_block_slider",
-    "lift_red_block_drawer",
-    "lift_blue_block_table",
-    "lift_blue_block_slider",
-    "lift_blue_block_drawer",
-    "lift_pink_block_table",
-    "lift_pink_block_slider",
-    "lift_pink_block_drawer",
-    "place_in_slider",
-    "place_in_drawer",
-    "stack_block",
-    "unstack_block",
-    "turn_on_lightbulb",
-    "turn_off_lightbulb",
-    "turn_on_led",
-    "turn_off_led",
-    "push_into_drawer",
-)
+TASK_NAMES: tuple[str, ...] = CALVIN_TASKS
 
 
 # --------------------------------------------------------------------------
