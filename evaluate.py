@@ -2,11 +2,18 @@
 """Evaluate a policy on the CALVIN replica under CALVIN's long-horizon protocol (SR1-SR5, Avg. Len.).
 
     python evaluate.py --policy random --scene D --n-chains 100 --json results.json
+    python evaluate.py --policy expert --scene D --n-chains 1000 --workers 2 --json expert.json
+
+Policies: ``random`` (uniform actions, seeded per chain; chunk env with 10-step chunks and cameras by default) and
+``expert`` (the privileged scripted expert ``envs.experts.ScriptedExpert`` on the 7-D env with state observations;
+a subtask it has no skill for is scored as a failed subtask and listed after the table). ``--workers N`` splits the
+chains over N processes, each with its own env; the table is the same for any N.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -15,9 +22,41 @@ import gymnasium as gym
 from rich.console import Console
 
 import envs
-from tempo_sb3.evaluation import RandomPolicy, print_summary, run_chains, summarize
+from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
-POLICIES = ("random",)
+POLICIES = ("random", "expert")
+DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state"}  # the expert reads privileged state, never the cameras
+DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1}  # the expert acts every control step
+
+
+class ExpertPolicy:
+    """``ScriptedExpert`` under the protocol: a subtask without a skill raises ``SubtaskUnsupported``."""
+
+    def __init__(self, env):
+        from envs.experts import SKILLS, ScriptedExpert
+
+        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env)
+
+    def reset(self) -> None:
+        try:
+            self.expert.reset()
+        except ValueError as error:  # ScriptedExpert.reset's signal for a task without a skill
+            if self.env.task in self.skills:
+                raise
+            raise SubtaskUnsupported(f"no scripted skill for {self.env.task!r}") from error
+
+    def __call__(self, obs):
+        return self.expert(obs)
+
+
+def make_env(scene: str, obs_mode: str, action_chunk: int | None) -> gym.Env:
+    return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval")
+
+
+def make_policy(name: str, seed: int, env: gym.Env):
+    if name == "expert":
+        return ExpertPolicy(env)
+    return RandomPolicy(env.action_space, seed=seed, per_chain=True)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -25,14 +64,27 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--policy", choices=POLICIES, default="random", help="which policy to run")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--n-chains", type=int, default=1000, help="evaluation chains, from the first (max 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness")
-    parser.add_argument("--obs-mode", choices=("rgb", "state"), default="rgb", help="observations (state: no cameras)")
-    parser.add_argument("--action-chunk", type=int, default=10, help="control steps per policy action (1: 7-D env)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness (reseeded per chain)")
+    parser.add_argument("--obs-mode", choices=("rgb", "state"), default=None,
+                        help="observations (state: no cameras); default rgb for random, state for expert")
+    parser.add_argument("--action-chunk", type=int, default=None,
+                        help="control steps per policy action (1: 7-D env); default 10 for random, 1 for expert")
+    parser.add_argument("--workers", type=int, default=1, help="processes to split the chains over")
     parser.add_argument("--json", type=Path, default=None, help="write avg_len, sr and per_task here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
+    if args.workers < 1:
+        parser.error(f"--workers must be a positive int, got {args.workers}")
+    if args.obs_mode is None:
+        args.obs_mode = DEFAULT_OBS_MODE[args.policy]
+    if args.action_chunk is None:
+        args.action_chunk = DEFAULT_ACTION_CHUNK[args.policy]
+    if args.action_chunk < 1:
+        parser.error(f"--action-chunk must be a positive int, got {args.action_chunk}")
+    if args.policy == "expert" and args.action_chunk != 1:
+        parser.error(f"--action-chunk {args.action_chunk}: the expert acts on the 7-D env, use 1")
     if args.json is not None and not args.json.parent.exists():
         parser.error(f"--json: folder {args.json.parent} does not exist")
     return args
@@ -41,12 +93,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     chunk = None if args.action_chunk == 1 else args.action_chunk
-    env = gym.make(f"CalvinReplica-{args.scene}-v0", obs_mode=args.obs_mode, action_chunk=chunk, chains="eval")
-    policy = RandomPolicy(env.action_space, seed=args.seed)
-    results = run_chains(env, policy, range(args.n_chains), progress=not args.no_progress)
-    env.close()
+    results = run_chains_parallel(
+        functools.partial(make_env, args.scene, args.obs_mode, chunk),
+        functools.partial(make_policy, args.policy, args.seed),
+        range(args.n_chains), workers=args.workers, progress=not args.no_progress,
+    )
     summary = summarize(results)
-    summary.update(policy=args.policy, scene=args.scene, seed=args.seed)
+    summary.update(policy=args.policy, scene=args.scene, seed=args.seed, obs_mode=args.obs_mode,
+                   action_chunk=args.action_chunk)
     console = Console()
     print_summary(summary, console)
     if args.json is not None:

@@ -4,11 +4,17 @@ Per chain: start its initial state; per subtask up to 360 control steps with the
 success continues from the current state with the next instruction, failure ends the chain. A chain scores
 0-5 consecutive successes; SR_k is the fraction of chains scoring >= k and Avg. Len. the mean score.
 (``calvin_models/calvin_agent/evaluation/evaluate_policy.py``.)
+
+A policy is a callable ``policy(obs) -> action`` with optional hooks: ``reset()`` before each subtask (it may raise
+``SubtaskUnsupported``: the subtask then counts as failed without a step) and ``begin_chain(chain_id)`` before each
+chain (per-chain seeding, so that a chain's result does not depend on which chains ran before it in the same
+process). ``run_chains_parallel`` splits the chains over worker processes and merges the results in chain order.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+import multiprocessing
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -26,14 +32,29 @@ class ChainResult:
     tasks: tuple[str, ...]
     successes: int  # consecutive successes from the start, 0-5
     steps: list[int] = field(default_factory=list)  # control steps spent on each attempted subtask
+    unsupported: str | None = None  # the subtask the policy could not attempt (scored as failed), if any
+
+
+class SubtaskUnsupported(Exception):
+    """Raised by a policy's ``reset()`` when it cannot attempt the env's current subtask (e.g. a scripted expert
+    without a skill for it): ``run_chain`` scores that subtask as failed, with 0 steps, and ends the chain."""
 
 
 class RandomPolicy:
-    """Uniform random actions from the env's action space, seeded."""
+    """Uniform random actions from the env's action space, seeded.
 
-    def __init__(self, action_space, seed: int = 0):
+    ``per_chain=True`` reseeds at each chain from ``(seed, chain_id)``, so a chain's actions do not depend on the
+    chains before it (what splitting chains over processes needs); otherwise one stream runs through all chains.
+    """
+
+    def __init__(self, action_space, seed: int = 0, per_chain: bool = False):
         self.action_space = action_space
-        self.action_space.seed(seed)
+        self.seed, self.per_chain = int(seed), bool(per_chain)
+        self.action_space.seed(self.seed)
+
+    def begin_chain(self, chain_id: int) -> None:
+        if self.per_chain:
+            self.action_space.seed(int(np.random.SeedSequence([self.seed, int(chain_id)]).generate_state(1)[0]))
 
     def reset(self) -> None:
         pass
@@ -44,6 +65,8 @@ class RandomPolicy:
 
 def run_chain(env, policy: Callable, chain_id: int) -> ChainResult:
     """One chain under CALVIN's protocol. ``env`` is a CalvinReplica env (7-D or chunk-level)."""
+    if hasattr(policy, "begin_chain"):
+        policy.begin_chain(chain_id)
     obs, info = env.reset(options={"chain": chain_id})
     tasks = tuple(env.unwrapped.chain.tasks)
     result = ChainResult(chain_id, tasks, 0)
@@ -51,7 +74,12 @@ def run_chain(env, policy: Callable, chain_id: int) -> ChainResult:
         if subtask > 0:
             obs, info = env.reset()  # continues the chain from the current state after a success
         if hasattr(policy, "reset"):
-            policy.reset()
+            try:
+                policy.reset()
+            except SubtaskUnsupported:
+                result.steps.append(0)
+                result.unsupported = tasks[subtask]
+                break
         terminated = truncated = False
         while not (terminated or truncated):
             obs, _, terminated, truncated, info = env.step(policy(obs))
@@ -62,16 +90,64 @@ def run_chain(env, policy: Callable, chain_id: int) -> ChainResult:
     return result
 
 
-def run_chains(env, policy: Callable, chain_ids: Sequence[int], progress: bool = True) -> list[ChainResult]:
+def _progress(disable: bool) -> Progress:
     columns = (TextColumn("[bold]chains"), BarColumn(), MofNCompleteColumn(), TextColumn("avg len {task.fields[avg]:.2f}"),
                TimeElapsedColumn(), TimeRemainingColumn())
+    return Progress(*columns, disable=disable, transient=False)
+
+
+def run_chains(env, policy: Callable, chain_ids: Sequence[int], progress: bool = True) -> list[ChainResult]:
     results: list[ChainResult] = []
-    with Progress(*columns, disable=not progress, transient=False) as bar:
+    with _progress(disable=not progress) as bar:
         job = bar.add_task("chains", total=len(chain_ids), avg=0.0)
         for k in chain_ids:
             results.append(run_chain(env, policy, int(k)))
             bar.update(job, advance=1, avg=float(np.mean([r.successes for r in results])))
     return results
+
+
+_WORKER: dict = {}  # the env and policy of a worker process, built once by _init_worker
+
+
+def _init_worker(make_env: Callable, make_policy: Callable) -> None:
+    env = make_env()
+    _WORKER.update(env=env, policy=make_policy(env))
+
+
+def run_chains_parallel(make_env: Callable, make_policy: Callable, chain_ids: Sequence[int], workers: int = 1,
+                        progress: bool = True, start_method: str = "spawn") -> list[ChainResult]:
+    """``run_chains`` over ``workers`` processes, each with its own env (``make_env()``) and policy
+    (``make_policy(env)``); both callables must pickle (module-level functions or ``functools.partial``).
+
+    Chains are handed out one at a time and the results come back in the order of ``chain_ids``. The table equals
+    the one-process table when a chain's result depends only on the chain: the env resets its physics at each chain,
+    and a seeded policy must reseed per chain (``begin_chain``), as ``RandomPolicy(per_chain=True)`` does.
+    ``workers=1`` runs in this process.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers={workers!r}: expected a positive int")
+    chain_ids = [int(k) for k in chain_ids]
+    if workers == 1 or len(chain_ids) <= 1:
+        env = make_env()
+        try:
+            return run_chains(env, make_policy(env), chain_ids, progress=progress)
+        finally:
+            env.close()
+    done: dict[int, ChainResult] = {}
+    context = multiprocessing.get_context(start_method)
+    with _progress(disable=not progress) as bar, context.Pool(
+        min(int(workers), len(chain_ids)), initializer=_init_worker, initargs=(make_env, make_policy)
+    ) as pool:
+        job = bar.add_task("chains", total=len(chain_ids), avg=0.0)
+        for position, result in pool.imap_unordered(_run_indexed, list(enumerate(chain_ids))):
+            done[position] = result
+            bar.update(job, advance=1, avg=float(np.mean([r.successes for r in done.values()])))
+    return [done[i] for i in range(len(chain_ids))]
+
+
+def _run_indexed(item: tuple[int, int]) -> tuple[int, ChainResult]:
+    position, chain_id = item
+    return position, run_chain(_WORKER["env"], _WORKER["policy"], chain_id)
 
 
 def summarize(results: Sequence[ChainResult]) -> dict:
@@ -86,7 +162,9 @@ def summarize(results: Sequence[ChainResult]) -> dict:
             attempts[task] += 1
             wins[task] += int(i < r.successes)
     per_task = {t: {"success_rate": wins[t] / attempts[t], "count": attempts[t]} for t in sorted(attempts)}
-    return {"n_chains": len(results), "avg_len": float(scores.mean()), "sr": sr, "per_task": per_task}
+    unsupported = Counter(r.unsupported for r in results if r.unsupported is not None)
+    return {"n_chains": len(results), "avg_len": float(scores.mean()), "sr": sr, "per_task": per_task,
+            "unsupported": dict(sorted(unsupported.items()))}
 
 
 def results_table(summary: dict, title: str = "CALVIN long-horizon evaluation") -> Table:
@@ -113,3 +191,7 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
     console.print(results_table(summary))
     if per_task:
         console.print(per_task_table(summary))
+    unsupported = summary.get("unsupported") or {}
+    if unsupported:
+        listed = ", ".join(f"{task} ({n} chain{'s' * (n > 1)})" for task, n in unsupported.items())
+        console.print(f"[yellow]policy could not attempt {len(unsupported)} task(s), scored as failed: {listed}")

@@ -5,9 +5,24 @@ from __future__ import annotations
 import numpy as np
 
 from envs.experts import articulated, blocks, cabinet, pick_place
-from envs.experts.motion import servo_action
+from envs.experts.motion import OPEN, move_by, open_gripper, servo_action
 
 SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
+NEEDS_HELD_BLOCK = frozenset({"place_in_slider", "place_in_drawer", "stack_block"})
+RETREAT = 0.05  # metres up after letting go
+
+
+def let_go(env):
+    """CALVIN ends a subtask the moment its oracle fires, often with the fingers still closed on a handle or a
+    block; the next skill first lets go and backs off, unless it needs the held block."""
+    yield from open_gripper(env)
+    yield from move_by(env, (0, 0, RETREAT), OPEN)
+
+
+def with_prelude(env, task: str):
+    if env.robot.gripper_action < 0 and task not in NEEDS_HELD_BLOCK:
+        yield from let_go(env)
+    yield from SKILLS[task](env)
 
 
 class ScriptedExpert:
@@ -24,7 +39,7 @@ class ScriptedExpert:
         self._task = self.env.task
         if self._task not in SKILLS:
             raise ValueError(f"no scripted expert for task {self._task!r}")
-        self._script = SKILLS[self._task](self.env)
+        self._script = with_prelude(self.env, self._task)
         self._gripper = float(self.env.robot.gripper_action)
 
     def __call__(self, obs=None) -> np.ndarray:
