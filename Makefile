@@ -20,7 +20,7 @@ $(STAMP): setup.cfg pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) evaluate.py --policy random --scene D --n-chains 20 --obs-mode state
+	$(PY) evaluate.py --policy expert --scene D --n-chains 20 --workers 2
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 tests

@@ -1,3 +1,426 @@
-"""Scripted skills: in progress."""
+"""Scripted skills for the sliding cabinet: lift a block out of the open compartment, place the held block in it.
 
-SKILLS = {}
+Geometry that shapes every motion here (envs/scene.py): the compartments are y 0.03-0.16 deep, 25 cm wide and
+roofed at z 0.62, the floor (``plank_link``) is at z 0.441. A TCP pointing straight down cannot reach the floor:
+the hand (7.4-16.6 cm above the TCP) and the wrist would pass through the roof. Inside the cabinet the TCP is
+therefore *tilted*: the approach axis (hand z) turned ``SLIDER_TILT`` = 55 deg from vertical toward the back wall,
+about the horizontal closing axis. The fingers then come in from the front under the roof while the hand stays
+(almost) in front of the compartment. More tilt brings the elbow onto the table's front edge (the left
+compartments are close to the robot's base); less puts the hand against the roof and walls. In Euler terms the
+tilted TCP is (pi, -tilt, azimuth), the approach pointing along (cos az, sin az) horizontally; the fingers close
+along (sin az, -cos az, 0), as for ``down_euler(az)``. The approach stays near straight in (az = pi/2): the hand
+is 20 cm long along the closing axis, which leaves 2.5 cm each side in a compartment, so the hand may not turn.
+
+- ``lift_{red,blue,pink}_block_slider``: tilted grasp of the block's front half across its 4 cm side (closing
+  fingers turn a block up to ~30 deg off into line), raise 1.5 cm, pull the block out of the compartment, then
+  raise it. The oracle (> 3 cm) fires only outside, so the episode ends with the block held flat by the tilted hand
+  in front of the cabinet, not inside it, for whatever skill comes next (place_in_slider, place_in_drawer,
+  stack_block).
+- ``place_in_slider``: the held block (held tilted, as lift_*_slider leaves it, or from above, as a table or drawer
+  lift leaves it; then it turns with the hand) is carried in front of the open compartment, the hand tilts there,
+  the block is servoed on its own pose (slip in the fingers is corrected) in over the floor, lowered until its
+  lowest corner is 6 mm above it and released. A third of CALVIN's place_in_slider instances find a block already
+  in that compartment: the block then goes beside it, where the hand clears the door. The whole hand always stays
+  in front of the compartment (only the fingers and the block go in). The hand tilt is the one of 45 / 55 deg
+  that holds the block nearest flat (a block gripped from above is tilted with the hand, and released at 55 deg a
+  5.6 cm block would tip back onto its end). The oracle fires on release, so the gripper is then still at the
+  compartment's mouth, fingertips up to 5 cm inside and 10 cm under the roof: a following skill should back out
+  along -y before rising.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.experts import landmarks
+from envs.experts.motion import CLOSE, OPEN, servo_action, tcp_position
+from envs.robot import MAX_REL_ORN, MAX_REL_POS, wrap_angle
+from envs.scene import CABINET_Y, PLANK_TOP, TABLE_TOP, slide_handle_center
+
+SLIDER_TILT = np.radians(55)  # approach this far from vertical (see the module doc)
+FRONT_AZIMUTH = np.pi / 2  # approach straight in from the robot's side, toward +y
+ALIGN_TOLERANCE = 0.5  # rad: a big block this far off is still turned into line by the closing fingers
+MAX_AZIMUTH_DEV = 0.25  # rad: beyond ALIGN_TOLERANCE the approach turns, at most this far (walls)
+GRASP_DZ = 0.004  # TCP this far above the block centre: the tilted fingertips clear the floor by ~8 mm
+GRASP_FRONT = 0.018  # TCP this far in front of the block centre: the hand stays out of a centred block's slot
+HAND_NEAR, HAND_HALF_THICK = 0.074, 0.032  # the hand starts this far behind the TCP; half its thickness
+HAND_OUT_MARGIN = 0.004  # the hand's front face this far in front of the compartment when it must stay out
+HAND_FIT = 0.015  # TCP this far off the compartment's middle still lets the hand in between its walls
+PREGRASP = 0.09  # metres back along the approach axis before sliding the fingers onto the block
+VIA_Y, VIA_Z, VIA_TILT = -0.06, 0.57, 0.5  # via point in front of the compartment, reached half tilted
+LIFT_IN_CABINET = 0.015  # raise inside the compartment: below the oracle's 3 cm, so it fires outside
+OUT_Y = -0.06  # TCP y once the block is out of the compartment (front at y = 0.03)
+LIFT_HEIGHT = 0.05  # final raise above the start (the oracle needs > 0.03)
+GRASP_ATTEMPTS = 3  # a missed or dropped grasp is retried from where the block lies
+CLOSE_STEPS, OPEN_STEPS = 12, 8
+STAGE_Y, STAGE_Z = -0.06, 0.52  # where place_in_slider tilts the hand, in front of the compartment
+TRAVEL_Y = -0.10  # sideways moves pass this far in front: clear of the door (y >= -0.011) and its handle (-0.03)
+SLOT_Y = 0.0924  # y of CALVIN's slider slots: how far in a placed block goes at most
+PLACE_TILTS = (np.radians(45), SLIDER_TILT)  # hand tilts for placing (see place_tilt)
+PLACE_CLEARANCE = 0.006  # lowest corner of the held block above the floor at release
+# Cabinet walls as envs/scene.py builds them: outer walls 14 cm outside the compartment centres, a divider midway,
+# all 2 cm thick; the door is 26 cm wide.
+WALL_OFFSET, WALL = 0.14, 0.02
+DOOR_HALF_WIDTH = 0.13
+HAND_HALF_LENGTH = 0.105  # the hand along the closing axis, from the TCP
+FINGER = 0.012  # finger thickness along the closing axis
+BLOCK_GAP = 0.01  # free space kept between a placed block's fingers and a neighbour or a wall
+
+
+# --- where things are ---------------------------------------------------------------------------------------------
+def tilted_euler(azimuth: float, tilt: float | None = None) -> np.ndarray:
+    """TCP Euler for an approach tilted ``tilt`` (default SLIDER_TILT) from vertical toward (cos az, sin az, 0)."""
+    tilt = SLIDER_TILT if tilt is None else tilt
+    return np.array([np.pi, -tilt, azimuth])
+
+
+def approach_axis(azimuth: float, tilt: float | None = None) -> np.ndarray:
+    tilt = SLIDER_TILT if tilt is None else tilt
+    return np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), -np.cos(tilt)])
+
+
+def open_compartment(env) -> str:
+    """The compartment the door leaves open: the left one at q = 0 ("right"), the right one at full travel."""
+    q = env.table.articulation()["base__slide"]
+    return "slider_left" if q < env.cfg.slide_max / 2 else "slider_right"
+
+
+def compartment_bounds(env, side: str) -> tuple[float, float]:
+    """Inner x extent of a compartment (between its outer wall and the divider)."""
+    left, right = env.cfg.compartment_center("slider_left"), env.cfg.compartment_center("slider_right")
+    middle = (left + right) / 2
+    if side == "slider_left":
+        return left - WALL_OFFSET + WALL, middle - WALL / 2
+    return middle + WALL / 2, right + WALL_OFFSET - WALL
+
+
+def door_x_range(env) -> tuple[float, float]:
+    dx = slide_handle_center(env.cfg)[0]
+    lo = landmarks.table_link_point(env, "slide_link", (dx - DOOR_HALF_WIDTH, 0.0, 0.0))[0]
+    hi = landmarks.table_link_point(env, "slide_link", (dx + DOOR_HALF_WIDTH, 0.0, 0.0))[0]
+    return min(lo, hi), max(lo, hi)
+
+
+def hand_out_y(tilt: float) -> float:
+    """Largest TCP y (straight-in approach at ``tilt``) that keeps the whole hand in front of the compartments."""
+    return CABINET_Y[0] + HAND_NEAR * np.sin(tilt) - HAND_HALF_THICK * np.cos(tilt) - HAND_OUT_MARGIN
+
+
+def euler_rotation(env, euler) -> np.ndarray:
+    return np.array(env.p.getMatrixFromQuaternion(env.p.getQuaternionFromEuler(euler))).reshape(3, 3)
+
+
+def long_axis_slope(rotation: np.ndarray) -> float:
+    """Angle of a block's long (x) axis from horizontal: 0 when it lies on a long face."""
+    return float(np.arcsin(min(1.0, abs(rotation[2, 0]))))
+
+
+def half_width_x(env, color: str) -> float:
+    """Half the x extent of a block's footprint."""
+    _, euler = landmarks.block_pose(env, color)
+    sx, sy, _ = landmarks.block_size(env, color)
+    return 0.5 * (abs(np.cos(euler[2])) * sx + abs(np.sin(euler[2])) * sy)
+
+
+def blocks_in(env, side: str, exclude: str) -> list[str]:
+    lo, hi = compartment_bounds(env, side)
+    found = []
+    for color in landmarks.BLOCK_COLORS:
+        pos, _ = landmarks.block_pose(env, color)
+        if color != exclude and lo < pos[0] < hi and CABINET_Y[0] < pos[1] < CABINET_Y[1] and pos[2] < 0.6:
+            found.append(color)
+    return found
+
+
+def block_lowest_z(env, color: str) -> float:
+    """World z of the block's lowest corner (a held block may be tilted)."""
+    pos, euler = landmarks.block_pose(env, color)
+    rot = euler_rotation(env, euler)
+    half = landmarks.block_size(env, color) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    return float(pos[2] + np.min(corners @ rot.T[:, 2]))
+
+
+# --- plans --------------------------------------------------------------------------------------------------------
+def grasp_azimuth(block_yaw: float, size) -> float:
+    """Approach azimuth for a tilted grasp of a block of this yaw: straight in (+y) unless that cannot work.
+
+    Straight in, the fingers close along world x. Closing fingers turn a block into line with them (the grasp
+    pivots it on the floor), so blocks up to 5.6 cm long are grasped at any yaw: across the 4 cm side, or across
+    the long side, whichever is nearer (at most 45 deg off). A big (8 cm) block only fits across its 4 cm side
+    and is turned in only up to ALIGN_TOLERANCE; beyond, the approach turns toward the block's long axis, at most
+    MAX_AZIMUTH_DEV (further, the hand hits the compartment's walls).
+    """
+    if size[0] <= 0.06:
+        return FRONT_AZIMUTH
+    dev = float(wrap_angle(block_yaw - FRONT_AZIMUTH))
+    dev = float(wrap_angle(dev + np.pi)) if abs(dev) > np.pi / 2 else dev  # the 4 cm side's two directions
+    excess = np.sign(dev) * max(0.0, abs(dev) - ALIGN_TOLERANCE)
+    return float(FRONT_AZIMUTH + np.clip(excess, -MAX_AZIMUTH_DEV, MAX_AZIMUTH_DEV))
+
+
+def grasp_offset(env, color: str, azimuth: float) -> np.ndarray:
+    """TCP minus block centre for the tilted grasp: up GRASP_DZ, and toward the front of the block.
+
+    Gripping the block's front half keeps the hand (almost) in front of the compartment: fully (TCP at y <=
+    hand_out_y) when the block is too far off the compartment's middle for the hand to fit between the walls, as
+    far as the fingertips can stay 4 mm inside the block's front face.
+    """
+    pos, euler = landmarks.block_pose(env, color)
+    size = landmarks.block_size(env, color)
+    depth = abs(np.cos(euler[2] - azimuth)) * size[0] + abs(np.sin(euler[2] - azimuth)) * size[1]
+    front = GRASP_FRONT
+    if abs(pos[0] - np.mean(compartment_bounds(env, open_compartment(env)))) > HAND_FIT:
+        front = max(front, pos[1] - hand_out_y(SLIDER_TILT))
+    front = min(front, depth / 2 - 0.004)
+    return np.array([-front * np.cos(azimuth), -front * np.sin(azimuth), GRASP_DZ])
+
+
+def place_spot(env, color: str) -> float:
+    """x for the held block in the open compartment.
+
+    The slot's x (CALVIN's, the compartment's middle) when the compartment is empty. Otherwise the free x nearest
+    to it that leaves the fingers BLOCK_GAP from walls and other blocks, with the hand (outside the compartment)
+    clear of the door; if there is none, the x with the most room.
+    """
+    side = open_compartment(env)
+    lo, hi = compartment_bounds(env, side)
+    slot = env.cfg.compartment_center(side)
+    reach = env.robot.observation()[6] / 2 + FINGER  # fingers' half extent, closed on the held block
+    others = [(landmarks.block_pose(env, c)[0][0], half_width_x(env, c)) for c in blocks_in(env, side, color)]
+    door_lo, door_hi = door_x_range(env)
+
+    def room(x: float) -> float:  # free space around the fingers at x (negative: a collision)
+        gaps = [x - reach - lo, hi - x - reach] + [abs(x - bx) - reach - bh for bx, bh in others]
+        return min(gaps)
+
+    def hand_clear(x: float) -> bool:
+        return x + HAND_HALF_LENGTH < door_lo or x - HAND_HALF_LENGTH > door_hi
+
+    if not others:
+        return slot
+    xs = np.arange(lo, hi, 0.005)
+    ok = [x for x in xs if room(x) >= BLOCK_GAP and hand_clear(x)]
+    if ok:
+        return float(min(ok, key=lambda x: abs(x - slot)))
+    return float(max(xs, key=room))
+
+
+def place_tilt(env, color: str) -> float:
+    """Hand tilt for carrying the held block in: the one of PLACE_TILTS that holds it closest to flat.
+
+    The block turns with the hand. Gripped tilted (by lift_*_slider) it is flat at SLIDER_TILT. Gripped from above
+    it is tilted as much as the hand; released so, it must tip forward onto its bottom, which needs its centre in
+    front of its lowest edge: tilt < atan(length / height), 54.5 deg for the 5.6 cm block (at 55 it stands up on
+    its end). 45 deg is the least tilt at which the hand still stays in front of the compartment.
+    """
+    if np.ptp(landmarks.block_size(env, color)) < 1e-6:
+        return SLIDER_TILT  # a cube lies flat whichever way it tips: tilt most, the hand furthest out
+    hand = euler_rotation(env, env.robot.tcp_pose()[1])
+    relative = hand.T @ euler_rotation(env, landmarks.block_pose(env, color)[1])  # the block in the hand's frame
+
+    def slope(tilt: float) -> float:
+        return long_axis_slope(euler_rotation(env, tilted_euler(FRONT_AZIMUTH, tilt)) @ relative)
+
+    return min(PLACE_TILTS, key=slope)
+
+
+# --- primitives (generic; candidates for motion.py) ---------------------------------------------------------------
+# Done-tests read the real TCP (or block), never the exact target: with noise injected into the actions (demo
+# recording) the target never sits exactly on the goal, and with a 1 kg block in the fingers the arm sags ~1 cm
+# below it. A move ends when the TCP is within tolerance, or when the target is near the goal and the TCP has
+# stopped getting closer for STALL_STEPS steps.
+STALL_STEPS = 4
+
+
+class _Progress:
+    """Tracks whether an error is still shrinking (by at least ``min_gain`` within ``patience`` steps)."""
+
+    def __init__(self, patience: int = STALL_STEPS, min_gain: float = 5e-4):
+        self.best, self.stalled, self.patience, self.min_gain = np.inf, 0, patience, min_gain
+
+    def stalls(self, error: float) -> bool:
+        if error < self.best - self.min_gain:
+            self.best, self.stalled = error, 0
+        else:
+            self.stalled += 1
+        return self.stalled >= self.patience
+
+
+def _target_near(env, position, euler, pos_tol: float = 3e-3, orn_tol: float = 0.03) -> bool:
+    return (np.linalg.norm(np.asarray(position) - env.robot.target_pos) < pos_tol
+            and np.max(np.abs(wrap_angle(np.asarray(euler) - env.robot.target_orn))) < orn_tol)
+
+
+def _synced_action(env, position, euler, gripper: float, speed: float) -> np.ndarray:
+    """Relative action toward (position, euler) with translation and rotation advancing by the same fraction."""
+    dpos = (np.asarray(position) - env.robot.target_pos) / MAX_REL_POS
+    dorn = wrap_angle(np.asarray(euler) - env.robot.target_orn) / MAX_REL_ORN
+    n = max(1.0, float(np.max(np.abs(dpos))) / speed, float(np.max(np.abs(dorn))))
+    return np.concatenate([dpos / n, dorn / n, [gripper]]).astype(np.float32)
+
+
+def reach(env, position, euler, gripper: float, tolerance: float = 0.005, max_steps: int = 80,
+          speed: float = 1.0, synced: bool = False):
+    """Move the TCP to (position, euler); noise- and load-tolerant done-test (see above).
+
+    ``synced``: translation and rotation end together (the hand swings round while travelling, e.g. from pointing
+    down to tilted into the cabinet); otherwise ``servo_action``, which turns at most 0.05 rad a step per axis
+    independently and so may finish a large turn on the spot.
+    """
+    position, euler = np.asarray(position, dtype=float), np.asarray(euler, dtype=float)
+    progress = _Progress()
+    for _ in range(max_steps):
+        tcp, orn = env.robot.tcp_pose()
+        error = float(np.linalg.norm(position - tcp))
+        turned = np.max(np.abs(wrap_angle(euler - orn))) < 0.05
+        if error < tolerance and turned:
+            return
+        if _target_near(env, position, euler) and progress.stalls(error):
+            return
+        if synced:
+            yield _synced_action(env, position, euler, gripper, speed)
+        else:
+            action = servo_action(env, position, euler, gripper)
+            action[:3] *= speed
+            yield action
+
+
+def hold_pose(env, steps: int, gripper: float):
+    """Keep the pose the target has now (fixed, so that injected noise is corrected, not accumulated)."""
+    position, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+    for _ in range(steps):
+        yield servo_action(env, position, euler, gripper)
+
+
+def move_block_to(env, color: str, goal, euler, gripper: float = CLOSE, max_steps: int = 80, speed: float = 1.0,
+                  tolerance: float = 0.004, lowest_z: float | None = None, max_tcp_y: float | None = None):
+    """Carry the HELD block so that its centre reaches ``goal``, with the TCP at ``euler``; closed loop.
+
+    Each step the TCP goal is ``goal`` minus the block's current offset from the TCP, so a block that slipped or
+    turned in the fingers (or turned with the hand) still arrives. With ``lowest_z`` the goal's z is chosen so
+    that the block's lowest corner ends at ``lowest_z`` (for a tilted block); ``max_tcp_y`` caps how far in the
+    TCP goes. Ends when the block is there, or stops getting closer with the target near its goal.
+    """
+    euler = np.asarray(euler, dtype=float)
+    progress = _Progress()
+    for _ in range(max_steps):
+        pos, _ = landmarks.block_pose(env, color)
+        tcp = tcp_position(env)
+        block_goal = np.array(goal, dtype=float)
+        if lowest_z is not None:
+            block_goal[2] = lowest_z + pos[2] - block_lowest_z(env, color)
+        tcp_goal = block_goal - (pos - tcp)
+        if max_tcp_y is not None and tcp_goal[1] > max_tcp_y:
+            block_goal[1] -= tcp_goal[1] - max_tcp_y
+            tcp_goal[1] = max_tcp_y
+        error = float(np.linalg.norm(block_goal - pos))
+        turned = np.max(np.abs(wrap_angle(euler - env.robot.tcp_pose()[1]))) < 0.05
+        if error < tolerance and turned:
+            return
+        if _target_near(env, tcp_goal, euler) and progress.stalls(error):
+            return
+        action = servo_action(env, tcp_goal, euler, gripper)
+        action[:3] *= speed
+        yield action
+
+
+def lower_block_until(env, color: str, lowest_z: float, step: float = 0.003, max_steps: int = 30):
+    """Guarded descent: lower the held block until its lowest corner is at ``lowest_z`` (the arm's sag under the
+    block's weight makes a computed TCP height unreliable by ~1 cm)."""
+    position, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+    for _ in range(max_steps):
+        if block_lowest_z(env, color) <= lowest_z:
+            return
+        position[2] -= step
+        yield servo_action(env, position, euler, CLOSE)
+
+
+# --- skills -------------------------------------------------------------------------------------------------------
+def holds(env, color: str) -> bool:
+    """Both fingers on the block (it may still touch the floor)."""
+    block = env.table.blocks[f"block_{color}"]
+    fingers = {c[4] for c in env.p.getContactPoints(bodyA=block, bodyB=env.robot.uid)}
+    return set(env.robot.finger_joints) <= fingers  # a finger joint's index is its link's
+
+
+def lift_block_slider(env, color: str):
+    for _ in range(GRASP_ATTEMPTS):
+        yield from _grasp_in_cabinet(env, color)
+        if not holds(env, color):  # missed: open and back off along the approach, then try again
+            yield from hold_pose(env, 6, OPEN)
+            continue
+        # Out of the compartment low (the oracle needs > 3 cm, so it fires only once the block is outside).
+        start, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+        yield from reach(env, start + [0.0, 0.0, LIFT_IN_CABINET], euler, CLOSE, speed=0.5)
+        yield from reach(env, [start[0], OUT_Y, start[2] + LIFT_IN_CABINET], euler, CLOSE, speed=0.6)
+        yield from reach(env, [start[0], OUT_Y, start[2] + LIFT_HEIGHT + 0.01], euler, CLOSE, speed=0.6)
+        if holds(env, color):
+            return
+        yield from hold_pose(env, 6, OPEN)  # dropped on the way: open and start again from where it lies
+
+
+def _grasp_in_cabinet(env, color: str):
+    """Tilted approach and grasp of a block lying in (or in front of) the open compartment."""
+    pos, euler = landmarks.block_pose(env, color)
+    tcp, orn = env.robot.tcp_pose()
+    if tcp[1] > TRAVEL_Y + 0.01 and abs(tcp[0] - pos[0]) > 0.03:  # e.g. at the door's handle: back off first
+        yield from reach(env, [tcp[0], TRAVEL_Y, max(tcp[2], VIA_Z)], orn, OPEN, tolerance=0.02)
+    azimuth = grasp_azimuth(euler[2], landmarks.block_size(env, color))
+    grip_euler, approach = tilted_euler(azimuth), approach_axis(azimuth)
+    # In front of the compartment, half tilted (the hand clears the roof's front edge), tilting fully on the way
+    # to the pre-grasp point on the approach axis, then along the axis onto the block's front half.
+    yield from reach(env, [pos[0], VIA_Y, VIA_Z], tilted_euler(azimuth, SLIDER_TILT * VIA_TILT), OPEN,
+                     tolerance=0.02, synced=True)
+    offset = grasp_offset(env, color, azimuth)
+    pos, _ = landmarks.block_pose(env, color)
+    yield from reach(env, pos + offset - PREGRASP * approach, grip_euler, OPEN, tolerance=0.006, synced=True)
+    pos, _ = landmarks.block_pose(env, color)
+    yield from reach(env, pos + offset, grip_euler, OPEN, tolerance=0.004, speed=0.6)
+    yield from hold_pose(env, CLOSE_STEPS, CLOSE)
+
+
+def place_in_slider(env):
+    # The held block; failing that (it also touches something), one that both fingers grip.
+    color = landmarks.held_block(env) or next((c for c in landmarks.BLOCK_COLORS if holds(env, c)), None)
+    if color is None:
+        return
+    x = place_spot(env, color)
+    # Straight in (a yawed hand brings one end of its 20 cm forward onto the walls); the block turns with it.
+    tilt = place_tilt(env, color)
+    euler = tilted_euler(FRONT_AZIMUTH, tilt)
+    # 1. the block in front of the open compartment, high enough to pass over anything on the table; tilt there
+    #    (a block held from above turns with the hand).
+    pos, _ = landmarks.block_pose(env, color)
+    z, carry = max(pos[2], STAGE_Z), env.robot.target_orn.copy()
+    if abs(pos[0] - x) > 0.03 or pos[2] < TABLE_TOP + 0.02:
+        # back (and up: e.g. out of the drawer, clear of the table's edge), then sideways in front of the door
+        yield from move_block_to(env, color, [pos[0], min(pos[1], TRAVEL_Y), z], carry, tolerance=0.01)
+        yield from move_block_to(env, color, [x, TRAVEL_Y, z], carry, tolerance=0.01)
+    yield from move_block_to(env, color, [x, STAGE_Y, z], carry, tolerance=0.01)
+    yield from reach(env, env.robot.target_pos, euler, CLOSE, tolerance=0.01, max_steps=40)
+    # 2. to the compartment's mouth, low; straight in over the floor, with the whole hand kept in front of the
+    #    compartment (the block, ahead of the TCP, is then well inside); a guarded descent to just above the floor;
+    #    let go.
+    yield from move_block_to(env, color, [x, CABINET_Y[0] - 0.05, 0.0], euler, lowest_z=PLANK_TOP + 0.02,
+                             tolerance=0.008)
+    yield from move_block_to(env, color, [x, SLOT_Y, 0.0], euler, lowest_z=PLANK_TOP + 0.015, speed=0.6,
+                             max_tcp_y=hand_out_y(tilt))
+    yield from lower_block_until(env, color, PLANK_TOP + PLACE_CLEARANCE)
+    yield from hold_pose(env, OPEN_STEPS, OPEN)
+    # 3. back out along the approach axis, then out of the cabinet (the oracle has usually fired by now)
+    yield from reach(env, env.robot.target_pos - 0.06 * approach_axis(euler[2], tilt), euler, OPEN, tolerance=0.01)
+    yield from reach(env, [x, VIA_Y, VIA_Z], euler, OPEN, tolerance=0.02)
+
+
+def _lift(color: str):
+    def skill(env):
+        yield from lift_block_slider(env, color)
+    skill.__name__ = f"lift_{color}_block_slider"
+    return skill
+
+
+SKILLS = {
+    **{f"lift_{c}_block_slider": _lift(c) for c in landmarks.BLOCK_COLORS},
+    "place_in_slider": place_in_slider,
+}
