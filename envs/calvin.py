@@ -19,7 +19,7 @@ from gymnasium import spaces
 from envs.chains import Chain, initial_scene_obs, make_chains
 from envs.language import LANG_DIM, embed_instruction, instruction_for
 from envs.robot import Panda
-from envs.scene import BLOCK_Z, PLANK_TOP, PlayTable, contacts
+from envs.scene import SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
 from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
 from envs.tasks import is_task_success, validate_tasks
@@ -229,7 +229,7 @@ class CalvinReplicaEnv(gym.Env):
         return int(k)
 
     def _set_physical_state(self, symbolic_state) -> None:
-        slots = {side: (self.cfg.compartment_center(side), 0.0924, PLANK_TOP + 0.02)
+        slots = {side: (self.cfg.compartment_center(side), 0.0924, SLIDER_BLOCK_Z)
                  for side in ("slider_left", "slider_right")}
         robot_obs, scene_obs = initial_scene_obs(dict(symbolic_state), slider_slots=slots)
         if symbolic_state["slider"] == "left":  # CALVIN's 0.28 is scene D's full travel; other scenes differ

@@ -15,7 +15,10 @@ from envs.urdf import UrdfBuilder
 
 TABLE_TOP = 0.44
 PLANK_TOP = 0.441
-BLOCK_Z = 0.46
+# Resting block centres, 1e-5 m into their support as in CALVIN's slots (0.45999, 0.46099): PyBullet reports no
+# contact at zero penetration, and the oracles need the start contact with the table top or the cabinet floor.
+BLOCK_Z = 0.46 - 1e-5
+SLIDER_BLOCK_Z = PLANK_TOP + 0.02 - 1e-5  # on the cabinet floor
 DRAWER_MAX, BUTTON_MAX, SWITCH_MAX = 0.22, 0.02, 0.088
 BUTTON_PRESSED, SWITCH_ON = 0.01, 0.044  # midpoints of their travel
 JOINT_FRICTION_FORCE = 4.0  # CALVIN's velocity/position motors on doors, button and switch
@@ -205,7 +208,7 @@ class PlayTable:
                 surface = surfaces[rng.integers(3)]
                 x = rng.uniform(*self.cfg.spawn_x[surface])
                 y = rng.uniform(*SPAWN_Y[surface])
-                z = BLOCK_Z if surface == "table" else PLANK_TOP + 0.02
+                z = BLOCK_Z if surface == "table" else SLIDER_BLOCK_Z
                 obs[6 + 6 * k: 12 + 6 * k] = (x, y, z, 0, 0, rng.uniform(-np.pi, np.pi))
             self.reset(obs)
             if not self._blocks_touch():
