@@ -42,6 +42,7 @@ STEP_TIME = 8 / 240  # seconds per control step
 
 # --- geometry of the hand (envs/robot.py) and the table (envs/scene.py) ---------------------------------------
 FINGERS_HALF = np.array([0.012, 0.010])  # closed fingers: 2 x 1.2 cm along the closing axis, 2 cm across it
+FINGER_OPEN_HALF_GAP = 0.04  # open, the fingers' inner faces are 4 cm either side of the TCP
 HAND_HALF = np.array([0.10, 0.032])  # the hand body: 20 cm along the closing axis, 6.4 cm across, 7.4 cm up
 TABLE_HALF_X, TABLE_FRONT_Y = 0.44, -0.18
 DOOR_FRONT_Y = CABINET_Y[0] - 0.015  # the sliding door's front face (the door spans z 0.445-0.555)
@@ -88,12 +89,13 @@ MAX_SIDE_PUSH = 0.06  # a block farther than this from the tray's x range is sli
 # generic primitives
 # ================================================================================================================
 def track(env, target: Callable[[], np.ndarray], euler, gripper: float, tolerance: float = 0.004,
-          max_steps: int = 80, speed: float = 1.0, compensate: bool = True, patience: int = 10) -> Actions:
+          max_steps: int = 80, speed: float = 1.0, compensate: bool = True, patience: int = 10,
+          max_bias: float = 0.06) -> Actions:
     """Servo the TCP to a goal re-evaluated every step; ends when the real TCP is within ``tolerance``.
 
     Near the edge of the arm's reach CALVIN's null-space IK leaves the TCP off its target by up to several cm
     (1.4 cm at x = 0.37 on the table top). With ``compensate`` the commanded target is shifted by the settled
-    error (an integral term). Ends early once the TCP has stopped getting closer for ``patience`` steps (a goal
+    error (an integral term, at most ``max_bias`` per axis). Ends early once the TCP has stopped getting closer for ``patience`` steps (a goal
     out of reach, or blocked).
     """
     euler = np.asarray(euler, dtype=float)
@@ -110,9 +112,9 @@ def track(env, target: Callable[[], np.ndarray], euler, gripper: float, toleranc
         command = goal + bias
         settled = np.linalg.norm(command - env.robot.target_pos) < 1e-3 and np.linalg.norm(tcp - last_tcp) < 1e-3
         if compensate and settled:
-            bias = np.clip(bias + 0.8 * error, -0.06, 0.06)
+            bias = np.clip(bias + 0.8 * error, -max_bias, max_bias)
             command = goal + bias
-        if orn_done and settled:
+        if settled:  # the target is where it should be but the TCP no longer moves: blocked or out of reach
             stale = stale + 1 if np.linalg.norm(error) > best - 5e-4 else 0
             best = min(best, float(np.linalg.norm(error)))
             if stale >= patience:
@@ -145,7 +147,7 @@ def transit(env, goal_xy: Callable[[], np.ndarray], euler, gripper: float) -> Ac
     low = tcp[2] < SAFE_Z - 0.03 and np.linalg.norm(tcp[:2] - goal_xy()) > 0.02
     if low and gripper_width(env) < 0.07:
         yield from wait(env, 6, OPEN)
-    if tcp[1] > CABINET_Y[0] - 0.01 and tcp[2] < SAFE_Z + 0.03:
+    if tcp[1] > CABINET_Y[0] - 0.01 and tcp[2] < SAFE_Z + 0.03 and under_cabinet_front(env, tcp[0]):
         out = np.array([tcp[0], CABINET_Y[0] - 0.08, max(tcp[2], PUSH_Z + 0.02)])
         yield from track(env, lambda: out, env.robot.target_orn.copy(), OPEN, tolerance=0.02, compensate=False)
     if low:
@@ -230,7 +232,7 @@ def rear_clear(env, center, closing: float) -> bool:
     """Whether closed fingers and hand at TCP ``center`` (xy, low over the table), closing along world angle
     ``closing``, stay in front of the sliding door, the switch column and the back wall."""
     fingers = Box(np.asarray(center, float), closing, FINGERS_HALF + 0.004)
-    hand = Box(np.asarray(center, float), closing, HAND_HALF + 0.004)
+    hand = Box(np.asarray(center, float), closing, HAND_HALF + 0.01)  # with the IK's few-mm offset
     for box in (fingers, hand):
         corners = box.center + np.array([[sx, sy] for sx in (-1, 1) for sy in (-1, 1)]) * box.half @ box.axes()
         for x, y in corners:
@@ -287,6 +289,21 @@ def grasp_yaws(env, color: str) -> list[float]:
     return [float(wrap_angle(yaw + k * step)) for k in range(int(round(2 * np.pi / step)))]
 
 
+def fingers_clear(env, color: str, psi: float) -> bool:
+    """Whether the open fingers, coming down around the block at TCP yaw ``psi``, land clear of its neighbours
+    (and of the button and the door's handle)."""
+    center = block_position(env, color)[:2]
+    closing = closing_angle(psi)
+    axis = np.array([np.cos(closing), np.sin(closing)])
+    others = obstacles(env, color)
+    for side in (-1, 1):
+        finger = Box(center + side * (FINGER_OPEN_HALF_GAP + FINGERS_HALF[0] / 2) * axis, closing,
+                     np.array([FINGERS_HALF[0] / 2, FINGERS_HALF[1]]) + 0.004)
+        if any(boxes_overlap(finger, o) for o in others):
+            return False
+    return True
+
+
 def grasp(env, color: str, psi: float) -> Actions:
     """Top-down grasp of a block at TCP yaw ``psi``: over it at SAFE_Z, down the last APPROACH vertically, close."""
     euler = down_euler(psi)
@@ -296,7 +313,8 @@ def grasp(env, color: str, psi: float) -> Actions:
 
     yield from transit(env, lambda: block()[:2], euler, OPEN)
     yield from track(env, lambda: block() + [0, 0, APPROACH], euler, OPEN, tolerance=0.006)
-    yield from track(env, lambda: block() + [0, 0, 0.005], euler, OPEN, tolerance=0.004)
+    # a small integral term only on the way down: a finger landing on something must not wind the target up
+    yield from track(env, lambda: block() + [0, 0, 0.005], euler, OPEN, tolerance=0.004, max_bias=0.015)
     yield from wait(env, 15, CLOSE)
 
 
@@ -319,6 +337,7 @@ def rotation_grasp(env, color: str, turn: float) -> float:
         worst = max(abs(j0), abs(j0 - turn))
         across_long = size[0] > size[1] and abs(np.sin(psi - short_side)) > 0.5
         return ((10.0 if worst > J7_LIMIT else 0.0) + (5.0 if not rear_clear(env, pos[:2], closing_angle(psi)) else 0.0)
+                + (3.0 if not fingers_clear(env, color, psi) else 0.0)
                 + 0.3 * worst + 0.2 * turn_cost(env, psi) + (0.3 if across_long else 0.0))
 
     return min(grasp_yaws(env, color), key=cost)
@@ -381,7 +400,7 @@ def drag_block(env, color: str, goal_xy, turn: float = 0.0) -> Actions:
     pos = block_position(env, color)
     psi = min(grasp_yaws(env, color), key=lambda y: abs(np.cos(y)) + 0.1 * turn_cost(env, y)
               + (10.0 if max(abs(predicted_j7(env, y, pos)), abs(predicted_j7(env, y, pos) - turn)) > J7_LIMIT
-                 else 0.0))
+                 else 0.0) + (3.0 if not fingers_clear(env, color, y) else 0.0))
     yield from grasp(env, color, psi)
     held = tcp_position(env)
     goal = np.array([goal_xy[0], goal_xy[1], held[2] - 0.002])  # pressed lightly onto the table: it slides
@@ -569,7 +588,7 @@ def push_leg(env, color: str, start, end, let_go: Callable[[], bool] | None = No
 
     yield from transit(env, lambda: down_point()[:2], euler, CLOSE)
     yield from track(env, lambda: down_point() + [0, 0, APPROACH], euler, CLOSE, tolerance=0.006)
-    yield from track(env, down_point, euler, CLOSE, tolerance=0.004, max_steps=40)
+    yield from track(env, down_point, euler, CLOSE, tolerance=0.004, max_steps=40, max_bias=0.015)
     history = []
     for _ in range(150):
         b = footprint(env, color)

@@ -379,7 +379,8 @@ def _bottom(env, color: str) -> float:
 
 
 def _hop(env, color: str, goal_xy: Callable[[], np.ndarray], clear_z: float, euler) -> Actions:
-    """Raise the held block until its bottom is at ``clear_z`` at least, then travel level to above ``goal_xy``."""
+    """Raise the held block until its bottom is at ``clear_z`` at least (above the blocks on the table), then travel
+    level to above ``goal_xy``."""
     rise = max(0.0, clear_z - _bottom(env, color))
     start = landmarks.block_pose(env, color)[0] + [0, 0, rise]
     yield from carry(env, color, lambda: start, euler, tolerance=0.01, max_steps=20)
@@ -412,7 +413,7 @@ def place_in_drawer(env) -> Actions:
             yield from pick(env, color)
             continue
         euler = _carry_euler(env, color)
-        yield from _hop(env, color, lambda: drawer_drop_point(env, color)[:2], TABLE_TOP + 0.03, euler)
+        yield from _hop(env, color, lambda: drawer_drop_point(env, color)[:2], TABLE_TOP + 0.07, euler)
         yield from carry(env, color, lambda: drawer_drop_point(env, color), euler, tolerance=0.006, max_steps=60)
         yield from release(env, color)
         yield from hold(env, 5, OPEN)  # the oracle fires once the block lies in the drawer
