@@ -4,7 +4,10 @@
     python evaluate.py --policy random --scene D --n-chains 100 --json results.json
     python evaluate.py --policy expert --scene D --n-chains 1000 --workers 2 --json expert.json
 
-Policies: ``random`` (uniform actions, seeded per chain; chunk env with 10-step chunks and cameras by default) and
+    python evaluate.py --model runs/sft_state_abc/policy.pt --scene D --n-chains 1000 --workers 2
+
+Policies: a saved VLAPolicy (``--model PATH``: its observation space picks the env's cameras and resolutions, its
+action space the chunk size; deterministic flow unless ``--stochastic``), ``random`` (uniform actions, seeded per chain; chunk env with 10-step chunks and cameras by default) and
 ``expert`` (the privileged scripted expert ``envs.experts.ScriptedExpert`` on the 7-D env with state observations;
 a subtask it has no skill for is scored as a failed subtask and listed after the table). ``--workers N`` splits the
 chains over N processes, each with its own env; the table is the same for any N.
@@ -24,9 +27,9 @@ from rich.console import Console
 import envs
 from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
-POLICIES = ("random", "expert")
-DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state"}  # the expert reads privileged state, never the cameras
-DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1}  # the expert acts every control step
+POLICIES = ("random", "expert", "model")
+DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state", "model": "state"}  # the expert reads privileged state, never the cameras
+DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1, "model": 10}  # the expert acts every control step
 
 
 class ExpertPolicy:
@@ -49,11 +52,16 @@ class ExpertPolicy:
         return self.expert(obs)
 
 
-def make_env(scene: str, obs_mode: str, action_chunk: int | None) -> gym.Env:
-    return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval")
+def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None) -> gym.Env:
+    return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
+                    **(resolutions or {}))
 
 
-def make_policy(name: str, seed: int, env: gym.Env):
+def make_policy(name: str, seed: int, env: gym.Env, model: Path | None = None, deterministic: bool = True):
+    if name == "model":
+        from tempo_sb3.evaluation import ModelPolicy
+
+        return ModelPolicy(model, env, seed=seed, deterministic=deterministic)
     if name == "expert":
         return ExpertPolicy(env)
     return RandomPolicy(env.action_space, seed=seed, per_chain=True)
@@ -61,7 +69,10 @@ def make_policy(name: str, seed: int, env: gym.Env):
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policy", choices=POLICIES, default="random", help="which policy to run")
+    parser.add_argument("--policy", choices=POLICIES, default=None,
+                        help="which policy to run (default: model when --model is given, else random)")
+    parser.add_argument("--model", type=Path, default=None, help="a saved VLAPolicy (policy.pt from train.py)")
+    parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--n-chains", type=int, default=1000, help="evaluation chains, from the first (max 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness (reseeded per chain)")
@@ -73,6 +84,22 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--json", type=Path, default=None, help="write avg_len, sr and per_task here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    if args.policy is None:
+        args.policy = "model" if args.model is not None else "random"
+    if (args.policy == "model") != (args.model is not None):
+        parser.error("--model PATH and --policy model go together")
+    if args.model is not None:
+        from tempo_sb3.evaluation import model_env_settings
+
+        try:
+            settings = model_env_settings(args.model)
+        except ValueError as error:
+            parser.error(str(error))
+        for name, value in settings.items():
+            given = getattr(args, name, None)
+            if given is not None and given != value:
+                parser.error(f"--{name.replace('_', '-')} {given}: the model was built for {value}")
+        args.__dict__.update(settings)
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
     if args.workers < 1:
@@ -94,12 +121,12 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     chunk = None if args.action_chunk == 1 else args.action_chunk
     results = run_chains_parallel(
-        functools.partial(make_env, args.scene, args.obs_mode, chunk),
-        functools.partial(make_policy, args.policy, args.seed),
+        functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None)),
+        functools.partial(make_policy, args.policy, args.seed, model=args.model, deterministic=not args.stochastic),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)
-    summary.update(policy=args.policy, scene=args.scene, seed=args.seed, obs_mode=args.obs_mode,
+    summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed, obs_mode=args.obs_mode,
                    action_chunk=args.action_chunk)
     console = Console()
     print_summary(summary, console)

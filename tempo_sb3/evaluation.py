@@ -195,3 +195,59 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
     if unsupported:
         listed = ", ".join(f"{task} ({n} chain{'s' * (n > 1)})" for task, n in unsupported.items())
         console.print(f"[yellow]policy could not attempt {len(unsupported)} task(s), scored as failed: {listed}")
+
+
+# --- learned policies ------------------------------------------------------------------------------------------
+def load_model(path):
+    """A saved VLAPolicy (``VLAPolicy.save``), with a clear error for a missing or foreign file."""
+    from pathlib import Path
+
+    import torch as th
+
+    from tempo_sb3.policies import VLAPolicy
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"model file {path} does not exist")
+    try:
+        return VLAPolicy.load(str(path), device="cpu")
+    except Exception as error:  # a zip, a truncated file, another class's checkpoint
+        raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error
+    finally:
+        th.set_num_threads(1)  # inference at batch 1: one thread per process (design.md §4)
+
+
+def model_env_settings(path) -> dict:
+    """The env settings a saved policy was built for: obs_mode, action_chunk, camera resolutions."""
+    policy = load_model(path)
+    space = policy.observation_space
+    settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
+    if policy.obs_mode == "rgb":
+        settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[0]),
+                                       gripper_resolution=int(space["rgb_gripper"].shape[0]))
+    return settings
+
+
+class ModelPolicy:
+    """A saved VLAPolicy under the protocol: one chunk per call, reseeded per chain (for ``deterministic=False``)."""
+
+    def __init__(self, path, env, seed: int = 0, deterministic: bool = True):
+        self.policy = load_model(path)
+        if set(self.policy.observation_space.spaces) != set(env.observation_space.spaces) or any(
+            self.policy.observation_space[k].shape != env.observation_space[k].shape
+            for k in env.observation_space.spaces
+        ):
+            raise ValueError(f"{path} was built for observations {self.policy.observation_space}, the env gives "
+                             f"{env.observation_space}")
+        if self.policy.action_space.shape != env.action_space.shape:
+            raise ValueError(f"{path} predicts {self.policy.action_space.shape} chunks, the env takes "
+                             f"{env.action_space.shape}")
+        self.seed, self.deterministic = int(seed), deterministic
+
+    def begin_chain(self, chain_id: int) -> None:
+        import torch as th
+
+        th.manual_seed(int(np.random.SeedSequence([self.seed, int(chain_id)]).generate_state(1)[0]))
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.policy.predict(obs, deterministic=self.deterministic)[0]

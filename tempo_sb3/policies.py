@@ -1,0 +1,130 @@
+"""VLAPolicy: a FLOWER-shaped hierarchical policy as an SB3 policy (alias "VLAPolicy").
+
+    h = VL(o, l)          policy.backbone     (frozen during RL post-training)
+    z = pi^s_theta(h)     policy.projection   (TEMPO's semantic loop trains theta)
+    a = pi^a_phi(z)       policy.expert       (TEMPO's action loop trains phi)            -- eq. (2)
+
+The action space is the chunk env's (chunk, 7) box. ``predict(obs, deterministic=True)`` runs the expert's
+deterministic flow (fixed initial noise); ``deterministic=False`` draws fresh noise. A user's own VLA plugs in by
+passing its three modules (classes, or instances) with the same interfaces: ``backbone(obs) -> (B, N, D)`` with
+``n_tokens`` / ``token_dim``; ``projection(h) -> (B, N, latent_dim)``; ``expert.act(z, deterministic)`` ->
+(B, chunk, action_dim) and ``expert.flow_loss(z, actions)``. Save / load are SB3's ``BasePolicy.save`` / ``load``.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from torch import nn
+
+from tempo_sb3.vla.backbone import BACKBONES
+from tempo_sb3.vla.flow_expert import FlowActionExpert
+from tempo_sb3.vla.projection import SemanticProjection
+
+
+def _build(part: str, spec, default_kwargs: dict, kwargs: dict | None, *args) -> nn.Module:
+    if isinstance(spec, nn.Module):
+        if kwargs:
+            raise ValueError(f"{part}_kwargs given with a ready {part} module: {sorted(kwargs)}")
+        return spec
+    if inspect.isclass(spec) and issubclass(spec, nn.Module):
+        return spec(*args, **{**default_kwargs, **(kwargs or {})})
+    raise ValueError(f"{part} must be an nn.Module class or instance, got {spec!r}")
+
+
+class VLAPolicy(BasePolicy):
+    """SB3 policy over the CALVIN replica's Dict observation, predicting a (chunk, action_dim) action chunk.
+
+    :param backbone: "state", "rgb", or a module class / instance (see the module docstring)
+    :param latent_dim: size of each latent token z (the projection's output)
+    :param expert_kwargs: e.g. ``width``, ``layers``, ``n_steps`` (Euler steps, 4), ``noise_seed``
+    """
+
+    def __init__(self, observation_space: spaces.Dict, action_space: spaces.Box, lr_schedule=None,
+                 backbone: str | type | nn.Module = "state", backbone_kwargs: dict | None = None,
+                 projection: type | nn.Module = SemanticProjection, projection_kwargs: dict | None = None,
+                 expert: type | nn.Module = FlowActionExpert, expert_kwargs: dict | None = None,
+                 latent_dim: int = 64, optimizer_class: type[th.optim.Optimizer] = th.optim.AdamW,
+                 optimizer_kwargs: dict | None = None, normalize_images: bool = True):
+        # normalize_images is SB3's constructor argument; the backbones scale their own images to [0, 1].
+        if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 2:
+            raise ValueError(f"VLAPolicy predicts action chunks: it needs a 2-D Box action space (chunk, dim), "
+                             f"got {action_space} (use the chunk env, action_chunk=10)")
+        if not isinstance(observation_space, spaces.Dict):
+            raise ValueError(f"VLAPolicy needs a Dict observation space, got {observation_space}")
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        self.backbone_spec, self.backbone_kwargs = backbone, backbone_kwargs
+        self.projection_spec, self.projection_kwargs = projection, projection_kwargs
+        self.expert_spec, self.expert_kwargs = expert, expert_kwargs
+        self.latent_dim = latent_dim
+        if isinstance(backbone, str):
+            if backbone not in BACKBONES:
+                raise ValueError(f"unknown backbone {backbone!r}; choose one of {sorted(BACKBONES)} or pass a module")
+            backbone = BACKBONES[backbone]
+        self.backbone = _build("backbone", backbone, {}, backbone_kwargs, observation_space)
+        for attr in ("n_tokens", "token_dim"):
+            if not hasattr(self.backbone, attr):
+                raise ValueError(f"the backbone must expose {attr!r} (see VLAPolicy's docstring)")
+        self.projection = _build("projection", projection, {"latent_dim": latent_dim}, projection_kwargs,
+                                 self.backbone.token_dim)
+        chunk, action_dim = action_space.shape
+        self.expert = _build("expert", expert, {"chunk": chunk, "action_dim": action_dim}, expert_kwargs, latent_dim)
+        self._check_parts()
+        lr = 3e-4 if lr_schedule is None else lr_schedule(1)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr, **self.optimizer_kwargs)
+
+    def _check_parts(self) -> None:
+        """One dry forward on a sampled observation: each part's output must have the shape the next one needs."""
+        obs = {k: th.as_tensor(np.asarray(v))[None] for k, v in self.observation_space.sample().items()}
+        with th.no_grad():
+            h = self.backbone(obs)
+            if h.dim() != 3 or h.shape[1:] != (self.backbone.n_tokens, self.backbone.token_dim):
+                raise ValueError(f"backbone output must be (B, n_tokens, token_dim) = (1, {self.backbone.n_tokens}, "
+                                 f"{self.backbone.token_dim}), got {tuple(h.shape)}")
+            z = self.projection(h)
+            if z.dim() != 3 or z.shape[-1] != self.latent_dim:
+                raise ValueError(f"projection output must be (B, N, latent_dim={self.latent_dim}), got {tuple(z.shape)}")
+            a = self.expert.act(z, deterministic=True)
+            if tuple(a.shape[1:]) != tuple(self.action_space.shape):
+                raise ValueError(f"expert output must be (B, {self.action_space.shape}), got {tuple(a.shape)}")
+
+    # --- eq. (2) ---------------------------------------------------------------------------------------------
+    def semantic(self, obs: dict) -> th.Tensor:
+        """h = VL(o, l)."""
+        return self.backbone(obs)
+
+    def latent(self, h: th.Tensor) -> th.Tensor:
+        """z = pi^s_theta(h)."""
+        return self.projection(h)
+
+    def act(self, z: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """a = pi^a_phi(z), a chunk in [-1, 1]."""
+        return self.expert.act(z, deterministic=deterministic)
+
+    def forward(self, obs: dict, deterministic: bool = True) -> th.Tensor:
+        return self.act(self.latent(self.semantic(obs)), deterministic)
+
+    def _predict(self, observation: dict, deterministic: bool = False) -> th.Tensor:
+        return self(observation, deterministic)
+
+    def flow_loss(self, obs: dict, actions: th.Tensor) -> th.Tensor:
+        """The SFT objective: flow matching of the demonstrated chunk, end to end through all three parts."""
+        return self.expert.flow_loss(self.latent(self.semantic(obs)), actions)
+
+    @property
+    def obs_mode(self) -> str:
+        return "rgb" if "rgb_static" in self.observation_space.spaces else "state"
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(backbone=self.backbone_spec, backbone_kwargs=self.backbone_kwargs,
+                    projection=self.projection_spec, projection_kwargs=self.projection_kwargs,
+                    expert=self.expert_spec, expert_kwargs=self.expert_kwargs, latent_dim=self.latent_dim,
+                    optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
+        return data

@@ -1,0 +1,248 @@
+"""Supervised pretraining (SFT) of a VLAPolicy by flow matching on recorded demonstrations.
+
+    python train.py --algo sft --demos data/play_abc --backbone state --out runs/sft_state_abc --minutes 30
+
+Each sample is one frame of a successful demonstration segment: its observation (state or the two cameras, plus
+``robot_obs``), the embedding of a random training paraphrase of the segment's task, and the chunk of the next
+``chunk`` recorded actions; a chunk that runs past the segment's end is padded with "hold still" (zero motion,
+the last gripper command), since the oracle ended the segment there. Frames whose chunk contains an injected
+perturbation are not used as targets (the recorder flags them): the learner sees the perturbed states through the
+corrections that follow, never imitates the noise itself. Training is end to end through backbone, projection and
+expert (the sentence encoder stays frozen: embeddings are precomputed). The run writes TensorBoard scalars,
+checkpoints every ``save_every`` steps (``checkpoint.pt``: weights, optimizer, EMA, step, RNG states) and resumes
+from it when rerun with the same ``--out``; the final policy is ``policy.pt`` (``VLAPolicy.load``).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch as th
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from stable_baselines3.common.logger import configure
+
+from envs.chains import CALVIN_TASKS
+from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
+
+IMAGE_KEYS = ("rgb_static", "rgb_gripper")
+CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
+
+
+@dataclass
+class SFTConfig:
+    demos: Sequence[str]
+    out: str
+    backbone: str = "state"
+    chunk: int = 10
+    steps: int = 20_000
+    minutes: float | None = None  # stop earlier once the run (resumes included) has trained this long
+    batch_size: int = 128
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 500
+    ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
+    augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
+    save_every: int = 1000
+    log_every: int = 100
+    seed: int = 0
+    threads: int = 2
+    policy_kwargs: dict = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if self.backbone not in ("state", "rgb"):
+            raise ValueError(f"backbone must be 'state' or 'rgb', got {self.backbone!r}")
+        for name in ("chunk", "steps", "batch_size", "save_every", "log_every", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.ema is not None and not 0 < self.ema < 1:
+            raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
+        if not self.demos:
+            raise ValueError("no demonstration folders given")
+
+
+# --- the dataset -----------------------------------------------------------------------------------------------
+class DemoDataset:
+    """All usable frames of one or more recordings, in memory, with their target chunks."""
+
+    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10):
+        from envs.demos import iter_segments
+
+        keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
+        columns = {k: [] for k in keys}
+        targets, tasks, scenes = [], [], []
+        self.n_segments = 0
+        for directory in directories:
+            if not Path(directory).is_dir():
+                raise ValueError(f"demonstration folder {directory} does not exist")
+            for seg in iter_segments(directory, success=True):
+                n = seg["end"] - seg["start"]
+                actions = seg["rel_actions"]
+                padded = np.concatenate([actions, np.tile(np.r_[np.zeros(6), actions[-1, 6]], (chunk - 1, 1))])
+                perturbed = np.concatenate([seg["perturbed"], np.zeros(chunk - 1, bool)])
+                window = np.lib.stride_tricks.sliding_window_view(np.arange(n + chunk - 1), chunk)[:n]
+                keep = ~perturbed[window].any(axis=1)
+                if not keep.any():
+                    continue
+                for k in keys:
+                    columns[k].append(seg[k][keep])
+                targets.append(padded[window[keep]].astype(np.float32))
+                tasks.append(np.full(int(keep.sum()), CALVIN_TASKS.index(seg["task"]), np.int16))
+                scenes += [seg["scene"]] * int(keep.sum())
+                self.n_segments += 1
+        if not targets:
+            raise ValueError(f"no successful demonstration frames in {list(map(str, directories))}")
+        self.obs = {k: np.concatenate(v) for k, v in columns.items()}
+        self.actions = np.concatenate(targets)
+        self.tasks = np.concatenate(tasks)
+        self.scenes = np.array(scenes)
+        # every training paraphrase of every task, embedded once: (n_tasks, n_paraphrases, 384)
+        self.paraphrases = np.stack([np.stack([embed_instruction(s) for s in TRAIN_INSTRUCTIONS[t]])
+                                     for t in CALVIN_TASKS]).astype(np.float32)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def batch(self, index: np.ndarray, rng: np.random.Generator) -> tuple[dict, np.ndarray]:
+        obs = {k: v[index] for k, v in self.obs.items()}
+        choice = rng.integers(self.paraphrases.shape[1], size=len(index))
+        obs["lang"] = self.paraphrases[self.tasks[index], choice]
+        return obs, self.actions[index]
+
+
+def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Tensor:
+    """DrQ-style augmentation of (B, H, W, C) images: replicate-pad by ``pad`` and crop back at a random offset."""
+    if pad == 0:
+        return images
+    b, h, w, _ = images.shape
+    padded = th.nn.functional.pad(images.permute(0, 3, 1, 2).float(), (pad,) * 4, mode="replicate")
+    offsets = th.randint(0, 2 * pad + 1, (b, 2), generator=generator).tolist()
+    crops = [padded[i, :, y:y + h, x:x + w] for i, (y, x) in enumerate(offsets)]
+    return th.stack(crops).permute(0, 2, 3, 1)
+
+
+# --- the training loop -----------------------------------------------------------------------------------------
+def make_policy(config: SFTConfig, observation_space, action_space):
+    from tempo_sb3.policies import VLAPolicy
+
+    return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **config.policy_kwargs)
+
+
+def replica_spaces(obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64):
+    """The chunk env's observation and action spaces (the policy is built for them)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the ids)
+
+    env = gym.make("CalvinReplica-D-v0", obs_mode=obs_mode, action_chunk=chunk,
+                   static_resolution=static_resolution, gripper_resolution=gripper_resolution)
+    spaces = env.observation_space, env.action_space
+    env.close()
+    return spaces
+
+
+def _to_tensors(obs: dict, actions: np.ndarray) -> tuple[dict, th.Tensor]:
+    return {k: th.as_tensor(v) for k, v in obs.items()}, th.as_tensor(actions)
+
+
+def _learning_rate(config: SFTConfig, step: int) -> float:
+    return config.lr * min(1.0, (step + 1) / config.warmup_steps)
+
+
+def _save_checkpoint(path: Path, policy, ema, step: int, elapsed: float, rng: np.random.Generator,
+                     generator: th.Generator) -> None:
+    tmp = path.with_suffix(".tmp")
+    th.save({"policy": policy.state_dict(), "optimizer": policy.optimizer.state_dict(),
+             "ema": None if ema is None else ema.state_dict(), "step": step, "elapsed": elapsed,
+             "numpy_rng": rng.bit_generator.state,
+             "torch_rng": generator.get_state(), "global_torch_rng": th.get_rng_state()}, tmp)
+    tmp.replace(path)  # atomic: an interrupted save never leaves a broken checkpoint
+
+
+def train_sft(config: SFTConfig, progress: bool = True) -> dict:
+    """Run (or resume) SFT; returns a summary (steps, final loss, wall time, dataset size)."""
+    config.validate()
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / CONFIG
+    if config_path.exists():
+        previous = json.loads(config_path.read_text())
+        mismatched = {k for k in ("backbone", "chunk", "policy_kwargs", "seed") if previous.get(k) != asdict(config)[k]}
+        if mismatched:
+            raise ValueError(f"{out} holds a run with other settings ({sorted(mismatched)}); use a new --out")
+    config_path.write_text(json.dumps({**asdict(config), "demos": list(map(str, config.demos))}, indent=2))
+    th.set_num_threads(config.threads)
+    th.manual_seed(config.seed)
+
+    dataset = DemoDataset(config.demos, config.backbone, config.chunk)
+    observation_space, action_space = replica_spaces(
+        config.backbone, config.chunk,
+        *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64))
+    policy = make_policy(config, observation_space, action_space)
+    features = policy.backbone.raw_features({k: th.as_tensor(v[:200_000]) for k, v in dataset.obs.items()})
+    policy.backbone.set_normalization(features.mean(0).numpy(), features.std(0).numpy())
+    ema = copy.deepcopy(policy) if config.ema else None
+
+    rng, generator, step, before = np.random.default_rng(config.seed), th.Generator().manual_seed(config.seed), 0, 0.0
+    checkpoint = out / CHECKPOINT
+    if checkpoint.exists():
+        state = th.load(checkpoint, weights_only=False)
+        policy.load_state_dict(state["policy"])
+        policy.optimizer.load_state_dict(state["optimizer"])
+        if ema is not None and state["ema"] is not None:
+            ema.load_state_dict(state["ema"])
+        step, before = state["step"], state["elapsed"]
+        rng.bit_generator.state = state["numpy_rng"]
+        generator.set_state(state["torch_rng"])
+        th.set_rng_state(state["global_torch_rng"])
+    logger = configure(str(out / "tb"), ["tensorboard", "csv"])
+
+    policy.set_training_mode(True)
+    start, losses = time.time(), []
+    columns = (TextColumn("SFT"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.4f}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, disable=not progress) as bar:
+        task = bar.add_task("sft", total=config.steps, completed=step, loss=float("nan"))
+        while step < config.steps:
+            if config.minutes is not None and before + time.time() - start > 60 * config.minutes:
+                break
+            obs, actions = _to_tensors(*dataset.batch(rng.integers(len(dataset), size=config.batch_size), rng))
+            if config.backbone == "rgb":
+                for key in IMAGE_KEYS:
+                    obs[key] = random_shift(obs[key], config.augment_shift, generator)
+            for group in policy.optimizer.param_groups:
+                group["lr"] = _learning_rate(config, step)
+            loss = policy.flow_loss(obs, actions)
+            policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+            policy.optimizer.step()
+            if ema is not None:
+                with th.no_grad():
+                    for p_ema, p in zip(ema.parameters(), policy.parameters()):
+                        p_ema.lerp_(p, 1 - config.ema)
+            step += 1
+            losses.append(loss.item())
+            bar.update(task, completed=step, loss=float(np.mean(losses[-50:])))
+            if step % config.log_every == 0:
+                logger.record("sft/flow_loss", float(np.mean(losses[-config.log_every:])))
+                logger.record("sft/learning_rate", _learning_rate(config, step))
+                logger.dump(step)
+            if step % config.save_every == 0:
+                _save_checkpoint(checkpoint, policy, ema, step, before + time.time() - start, rng, generator)
+    _save_checkpoint(checkpoint, policy, ema, step, before + time.time() - start, rng, generator)
+    exported = ema if ema is not None else policy
+    exported.save(str(out / POLICY))
+    logger.close()
+    summary = dict(steps=step, final_loss=float(np.mean(losses[-100:])) if losses else None,
+                   wall_minutes=(before + time.time() - start) / 60, frames=len(dataset), segments=dataset.n_segments,
+                   policy=str(out / POLICY))
+    (out / "sft_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,181 @@
+"""Vision-language backbones VL (eq. 2): observation + instruction -> h, a short sequence of semantic tokens.
+
+Two backbones with one interface (``forward(obs) -> (B, n_tokens, token_dim)``, ``n_tokens``, ``token_dim``,
+``set_normalization``):
+
+- ``RGBBackbone``: a small CNN per camera (``rgb_static``, ``rgb_gripper``), a proprioception token from
+  ``robot_obs`` and a language token from ``lang`` (the frozen sentence embedding the env provides), fused by a
+  transformer encoder layer. FLOWER's backbone is a 1B VLM; this one keeps its shape (tokens in, tokens out) at a
+  size that trains on 2 CPU cores.
+- ``StateBackbone``: the same, with ``robot_obs`` and ``scene_obs`` in place of the cameras, for fast CPU runs.
+
+The sentence encoder itself is not part of the backbone: it runs once per instruction (``envs.language``), and the
+embedding arrives in the observation. TEMPO keeps the backbone frozen and in eval mode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+# Orientation entries (Euler angles) wrap at +-pi (the TCP's roll sits right at pi): they enter as sin and cos.
+ROBOT_ANGLES = slice(3, 6)
+SCENE_ANGLES = (slice(9, 12), slice(15, 18), slice(21, 24))
+IMAGE_KEYS = ("rgb_static", "rgb_gripper")
+
+
+def _with_sin_cos(x: th.Tensor, angles) -> th.Tensor:
+    keep = th.ones(x.shape[-1], dtype=th.bool, device=x.device)
+    parts = []
+    for block in angles:
+        keep[block] = False
+        parts += [th.sin(x[..., block]), th.cos(x[..., block])]
+    return th.cat([x[..., keep], *parts], dim=-1)
+
+
+def robot_features(robot_obs: th.Tensor) -> th.Tensor:
+    return _with_sin_cos(robot_obs, (ROBOT_ANGLES,))
+
+
+def scene_features(scene_obs: th.Tensor) -> th.Tensor:
+    return _with_sin_cos(scene_obs, SCENE_ANGLES)
+
+
+def _require_keys(observation_space: spaces.Space, keys, name: str) -> None:
+    if not isinstance(observation_space, spaces.Dict):
+        raise ValueError(f"{name} needs a Dict observation space, got {observation_space}")
+    missing = [k for k in keys if k not in observation_space.spaces]
+    if missing:
+        raise ValueError(f"{name} needs observation keys {list(keys)}; missing {missing} in "
+                         f"{sorted(observation_space.spaces)}")
+
+
+class Normalizer(nn.Module):
+    """Fixed affine normalisation (x - mean) / std, set from the pretraining data and saved with the weights."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("std", th.ones(dim))
+
+    def set(self, mean, std) -> None:
+        mean, std = th.as_tensor(np.asarray(mean), dtype=th.float32), th.as_tensor(np.asarray(std), dtype=th.float32)
+        if mean.shape != self.mean.shape or std.shape != self.std.shape:
+            raise ValueError(f"normalisation of size {tuple(self.mean.shape)} got {tuple(mean.shape)}")
+        self.mean.copy_(mean)
+        self.std.copy_(std.clamp_min(1e-3))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return (x - self.mean) / self.std
+
+
+class _TokenFusion(nn.Module):
+    """Learned type embeddings + one pre-norm transformer encoder layer over the modality tokens."""
+
+    def __init__(self, n_tokens: int, token_dim: int, heads: int, layers: int):
+        super().__init__()
+        self.type_embedding = nn.Parameter(th.zeros(1, n_tokens, token_dim))
+        nn.init.normal_(self.type_embedding, std=0.02)
+        self.encoder = nn.ModuleList(
+            nn.TransformerEncoderLayer(token_dim, heads, dim_feedforward=2 * token_dim, dropout=0.0,
+                                       batch_first=True, norm_first=True)
+            for _ in range(layers)
+        )
+
+    def forward(self, tokens: th.Tensor) -> th.Tensor:
+        tokens = tokens + self.type_embedding
+        for layer in self.encoder:
+            tokens = layer(tokens)
+        return tokens
+
+
+class StateBackbone(nn.Module):
+    """h from (robot_obs, scene_obs, lang): ``state_tokens`` tokens from an MLP on the state, one language token."""
+
+    keys = ("robot_obs", "scene_obs", "lang")
+
+    def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, state_tokens: int = 3, hidden: int = 256,
+                 heads: int = 4, layers: int = 1):
+        super().__init__()
+        _require_keys(observation_space, self.keys, type(self).__name__)
+        self.token_dim, self.n_tokens, self.state_tokens = token_dim, state_tokens + 1, state_tokens
+        robot_dim = observation_space["robot_obs"].shape[0] + 3
+        scene_dim = observation_space["scene_obs"].shape[0] + 3 * len(SCENE_ANGLES)
+        self.normalizer = Normalizer(robot_dim + scene_dim)
+        self.state_mlp = nn.Sequential(nn.Linear(robot_dim + scene_dim, hidden), nn.GELU(),
+                                       nn.Linear(hidden, state_tokens * token_dim))
+        self.lang_in = nn.Linear(observation_space["lang"].shape[0], token_dim)
+        self.fusion = _TokenFusion(self.n_tokens, token_dim, heads, layers)
+
+    def raw_features(self, obs: dict) -> th.Tensor:
+        return th.cat([robot_features(obs["robot_obs"]), scene_features(obs["scene_obs"])], dim=-1)
+
+    def set_normalization(self, mean, std) -> None:
+        self.normalizer.set(mean, std)
+
+    def forward(self, obs: dict) -> th.Tensor:
+        state = self.state_mlp(self.normalizer(self.raw_features(obs))).view(-1, self.state_tokens, self.token_dim)
+        lang = self.lang_in(obs["lang"])[:, None]
+        return self.fusion(th.cat([state, lang], dim=1))
+
+
+class CameraEncoder(nn.Module):
+    """A small CNN: (B, 3, S, S) in [0, 1] -> (B, grid*grid, token_dim), one token per cell of a grid x grid pool."""
+
+    def __init__(self, token_dim: int, channels=(32, 64, 64), grid: int = 2):
+        super().__init__()
+        layers, c_in = [], 3
+        for c_out, kernel in zip(channels, (5, 3, 3)):
+            layers += [nn.Conv2d(c_in, c_out, kernel, stride=2, padding=kernel // 2), nn.GroupNorm(8, c_out),
+                       nn.GELU()]
+            c_in = c_out
+        self.conv = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(grid))
+        self.to_token = nn.Linear(c_in, token_dim)
+
+    def forward(self, image: th.Tensor) -> th.Tensor:
+        return self.to_token(self.conv(image).flatten(2).transpose(1, 2))
+
+
+class RGBBackbone(nn.Module):
+    """h from (rgb_static, rgb_gripper, robot_obs, lang): grid^2 tokens per camera, a proprio and a language token."""
+
+    keys = (*IMAGE_KEYS, "robot_obs", "lang")
+
+    def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, grid: int = 2, heads: int = 4,
+                 layers: int = 1, channels=(32, 64, 64)):
+        super().__init__()
+        _require_keys(observation_space, self.keys, type(self).__name__)
+        self.token_dim, self.n_tokens = token_dim, 2 * grid * grid + 2
+        self.channels_first = {}
+        for key in IMAGE_KEYS:
+            shape = observation_space[key].shape
+            if len(shape) != 3 or 3 not in (shape[0], shape[-1]):
+                raise ValueError(f"{key} must be an RGB image space (H, W, 3) or (3, H, W), got shape {shape}")
+            self.channels_first[key] = shape[0] == 3 and shape[-1] != 3
+        self.cameras = nn.ModuleDict({key: CameraEncoder(token_dim, channels, grid) for key in IMAGE_KEYS})
+        robot_dim = observation_space["robot_obs"].shape[0] + 3
+        self.normalizer = Normalizer(robot_dim)
+        self.robot_in = nn.Sequential(nn.Linear(robot_dim, token_dim), nn.GELU(), nn.Linear(token_dim, token_dim))
+        self.lang_in = nn.Linear(observation_space["lang"].shape[0], token_dim)
+        self.fusion = _TokenFusion(self.n_tokens, token_dim, heads, layers)
+
+    def raw_features(self, obs: dict) -> th.Tensor:
+        return robot_features(obs["robot_obs"])
+
+    def set_normalization(self, mean, std) -> None:
+        self.normalizer.set(mean, std)
+
+    def image(self, obs: dict, key: str) -> th.Tensor:
+        x = obs[key].float() / 255.0
+        return x if self.channels_first[key] else x.permute(0, 3, 1, 2)
+
+    def forward(self, obs: dict) -> th.Tensor:
+        tokens = [self.cameras[key](self.image(obs, key)) for key in IMAGE_KEYS]
+        tokens.append(self.robot_in(self.normalizer(self.raw_features(obs)))[:, None])
+        tokens.append(self.lang_in(obs["lang"])[:, None])
+        return self.fusion(th.cat(tokens, dim=1))
+
+
+BACKBONES = {"state": StateBackbone, "rgb": RGBBackbone}

@@ -1,0 +1,130 @@
+"""SFT (tempo_sb3/sft.py, train.py --algo sft) and evaluate.py on a saved policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from envs import demos
+from tempo_sb3.evaluation import ModelPolicy
+from tempo_sb3.policies import VLAPolicy
+from tempo_sb3.sft import DemoDataset, SFTConfig, train_sft
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demos")
+    demos.record(out, ["D"], episodes=2, seed=3, noise=1.0, static_resolution=32, gripper_resolution=32,
+                 subtasks_per_episode=2, progress=False)
+    return out
+
+
+def _config(recording, out, **overrides) -> SFTConfig:
+    base = dict(demos=[str(recording)], out=str(out), backbone="state", steps=40, batch_size=32, save_every=20,
+                log_every=10, warmup_steps=10, threads=1,
+                policy_kwargs=dict(latent_dim=32, backbone_kwargs=dict(token_dim=32, hidden=64),
+                                   expert_kwargs=dict(width=32, layers=1)))
+    return SFTConfig(**{**base, **overrides})
+
+
+def test_dataset_targets_are_the_next_actions_padded_with_hold(recording):
+    data = DemoDataset([recording], "state", chunk=10)
+    segments = [s for s in demos.iter_segments(recording, success=True)]
+    row, used_segments = 0, 0
+    for seg in segments:  # rebuild the expected (obs, target) of every kept frame
+        n, actions = seg["end"] - seg["start"], seg["rel_actions"]
+        first_row = row
+        for t in range(n):
+            if seg["perturbed"][t:t + 10].any():
+                continue
+            expected = np.array([actions[t + k] if t + k < n else np.r_[np.zeros(6), actions[-1, 6]]
+                                 for k in range(10)])
+            np.testing.assert_array_equal(data.actions[row], expected.astype(np.float32))
+            np.testing.assert_array_equal(data.obs["robot_obs"][row], seg["robot_obs"][t])
+            row += 1
+        used_segments += row > first_row
+    assert row == len(data) > 0 and data.n_segments == used_segments
+    assert any(s["perturbed"].any() for s in segments), "the fixture should hold perturbed frames"
+
+
+def test_sft_lowers_the_flow_loss_and_exports_a_loadable_policy(recording, tmp_path):
+    summary = train_sft(_config(recording, tmp_path / "run", steps=200, lr=1e-3), progress=False)
+    import csv
+
+    with open(tmp_path / "run" / "tb" / "progress.csv") as f:
+        losses = [float(row["sft/flow_loss"]) for row in csv.DictReader(f)]
+    assert summary["steps"] == 200 and losses[-1] < 0.7 * losses[0]
+    policy = VLAPolicy.load(summary["policy"])
+    assert (tmp_path / "run" / "tb").is_dir() and any((tmp_path / "run" / "tb").glob("events.out.tfevents*"))
+    assert th.count_nonzero(policy.backbone.normalizer.std != 1) > 0  # normalised from the data
+
+
+def test_interrupted_sft_resumes_to_the_same_weights(recording, tmp_path):
+    train_sft(_config(recording, tmp_path / "straight"), progress=False)
+    train_sft(_config(recording, tmp_path / "resumed", steps=20), progress=False)
+    summary = train_sft(_config(recording, tmp_path / "resumed"), progress=False)
+    assert summary["steps"] == 40
+    a = VLAPolicy.load(str(tmp_path / "straight" / "policy.pt")).state_dict()
+    b = VLAPolicy.load(str(tmp_path / "resumed" / "policy.pt")).state_dict()
+    for key in a:
+        th.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+
+
+def test_sft_refuses_bad_settings(recording, tmp_path):
+    train_sft(_config(recording, tmp_path / "run", steps=2), progress=False)
+    with pytest.raises(ValueError, match=r"other settings \(\['backbone'\]\)"):
+        train_sft(_config(recording, tmp_path / "run", backbone="rgb"), progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        train_sft(_config(tmp_path / "nowhere", tmp_path / "other"), progress=False)
+    with pytest.raises(ValueError, match="steps must be a positive int, got 0"):
+        train_sft(_config(recording, tmp_path / "other", steps=0), progress=False)
+
+
+# --- evaluate.py on a saved policy -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def saved_policy(recording, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sft")
+    return Path(train_sft(_config(recording, out, steps=5), progress=False)["policy"])
+
+
+@pytest.fixture()
+def evaluate_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
+    import evaluate
+
+    return evaluate
+
+
+def test_evaluating_a_model_twice_with_one_seed_gives_the_same_table(evaluate_module, saved_policy, tmp_path):
+    tables = []
+    for name in ("a", "b"):
+        path = tmp_path / f"{name}.json"
+        argv = ["--model", str(saved_policy), "--n-chains", "2", "--stochastic", "--seed", "5", "--json", str(path),
+                "--no-progress"]
+        assert evaluate_module.main(argv) == 0
+        tables.append(json.loads(path.read_text()))
+    assert tables[0] == tables[1] and tables[0]["action_chunk"] == 10 and tables[0]["obs_mode"] == "state"
+
+
+def test_evaluate_rejects_bad_models(evaluate_module, saved_policy, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        evaluate_module.parse_args(["--model", str(tmp_path / "missing.pt")])
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "junk.pt").write_bytes(b"not a policy")
+    with pytest.raises(SystemExit):
+        evaluate_module.parse_args(["--model", str(tmp_path / "junk.pt")])
+    assert "is not a saved VLAPolicy" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate_module.parse_args(["--model", str(saved_policy), "--obs-mode", "rgb"])
+    assert "the model was built for state" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate_module.parse_args(["--model", str(saved_policy), "--scene", "E"])
+    rgb_env = evaluate_module.make_env("D", "rgb", 10, dict(static_resolution=32, gripper_resolution=32))
+    with pytest.raises(ValueError, match="was built for observations"):
+        ModelPolicy(saved_policy, rgb_env)
