@@ -1,0 +1,201 @@
+"""TEMPO and FlowerRL (tempo_sb3/tempo.py, flower_rl.py, td3_loop.py, buffers.py)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+
+import envs  # noqa: F401
+from tempo_sb3 import TEMPO, FlowerRL, VLAPolicy
+from tempo_sb3.buffers import sample_batch
+from tempo_sb3.tempo import parse_ratio, update_frequencies
+
+th.set_num_threads(1)
+SMALL_POLICY = dict(latent_dim=16, backbone_kwargs=dict(token_dim=16, hidden=32, state_tokens=2),
+                    expert_kwargs=dict(width=16, layers=1))
+FAST = dict(learning_starts=20, batch_size=16, buffer_size=2000, actor_warmup_steps=0, seed=0)
+
+
+def make_env(obs_mode="state"):
+    return gym.make("CalvinReplica-D-v0", obs_mode=obs_mode, action_chunk=10, static_resolution=32,
+                    gripper_resolution=32)
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    env = make_env()
+    th.manual_seed(0)
+    policy = VLAPolicy(env.observation_space, env.action_space, None, **SMALL_POLICY)
+    path = tmp_path_factory.mktemp("pretrained") / "policy.pt"
+    policy.save(str(path))
+    return str(path)
+
+
+def snapshot(module) -> dict:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def changed(before: dict, module) -> bool:
+    return any(not th.equal(before[k], v) for k, v in module.state_dict().items())
+
+
+def filled(model, steps=40):
+    model.learn(steps)  # learning_starts 20: collects 40 transitions, trains from step 21
+    return model
+
+
+def test_each_actor_step_moves_only_its_module(pretrained):
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    parts = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
+    batch = sample_batch(model.buffers["semantic"], "semantic", 16, model.z_shape, model.a_shape)
+    model.semantic.actor_step(batch)
+    assert changed(parts["projection"], model.policy.projection)
+    assert not changed(parts["expert"], model.policy.expert) and not changed(parts["backbone"], model.policy.backbone)
+    parts = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
+    batch = sample_batch(model.buffers["action"], "action", 16, model.z_shape, model.a_shape)
+    model.action.actor_step(batch)
+    assert changed(parts["expert"], model.policy.expert)
+    assert not changed(parts["projection"], model.policy.projection)
+    assert not changed(parts["backbone"], model.policy.backbone)
+
+
+def test_learning_never_changes_the_backbone(pretrained):
+    saved = VLAPolicy.load(pretrained)
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    for key, value in saved.backbone.state_dict().items():
+        assert th.equal(model.policy.backbone.state_dict()[key], value), key
+    assert not model.policy.backbone.training
+    assert changed(saved.projection.state_dict(), model.policy.projection)
+    assert changed(saved.expert.state_dict(), model.policy.expert)
+
+
+@pytest.mark.parametrize("n_a, n_s, d_a, ratio, warmup", [(1, 1, 2, "5:1", 0), (2, 1, 2, "5:1", 7), (3, 2, 3, "1:1", 4)])
+def test_update_counts_follow_the_schedule(pretrained, n_a, n_s, d_a, ratio, warmup):
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, n_action_updates=n_a,
+                         n_semantic_updates=n_s, action_policy_delay=d_a, update_ratio=ratio,
+                         **{**FAST, "learning_starts": 1000}), steps=30)  # collects only
+    model.set_logger(configure(None, []))
+    rounds = 37
+    model.train(gradient_steps=rounds, batch_size=8)
+    d_s = model.semantic_policy_delay
+    assert model.semantic.critic_updates == rounds * n_s and model.action.critic_updates == rounds * n_a
+    model2 = TEMPO("VLAPolicy", make_env(), pretrained=pretrained, n_action_updates=n_a, n_semantic_updates=n_s,
+                   action_policy_delay=d_a, update_ratio=ratio, **{**FAST, "actor_warmup_steps": warmup})
+    filled(model2, steps=30)
+    for model_, w in ((model, 0), (model2, warmup)):
+        for loop, delay, n in ((model_.semantic, d_s, n_s), (model_.action, d_a, n_a)):
+            updates = int(loop.critic_updates)
+            expected = sum(1 for k in range(1, updates + 1) if k % delay == 0 and k > w)
+            assert loop.actor_updates == expected, (loop.name, updates, delay, w)
+    assert float(update_frequencies(n_a, n_s, d_a, d_s)["rho"]) == float(parse_ratio(ratio))
+
+
+def test_both_buffers_hold_the_same_transitions_at_the_same_indices(pretrained):
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    s, a = model.buffers["semantic"], model.buffers["action"]
+    assert s.pos == a.pos == 40
+    z_size = int(np.prod(model.z_shape))
+    np.testing.assert_array_equal(s.observations, a.observations)  # h, and h' (optimize_memory_usage: h of t+1)
+    np.testing.assert_array_equal(s.actions, a.actions[..., :z_size])  # z
+    np.testing.assert_array_equal(s.rewards, a.rewards)
+    np.testing.assert_array_equal(s.dones, a.dones)
+    assert s.observations.shape[-2:] == model.h_shape  # features, never images
+
+
+def test_task_set_keeps_only_the_listed_subtasks(pretrained):
+    class RecordTasks(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.tasks = []
+
+        def _on_step(self):
+            self.tasks.append(self.locals["infos"][0]["task"])
+            return True
+
+    def run(task_set):
+        model = TEMPO("VLAPolicy", make_env(), pretrained=pretrained, task_set=task_set,
+                      **{**FAST, "learning_starts": 500})  # collect only: the same trajectory both times
+        recorder = RecordTasks()
+        model.learn(80, callback=recorder)
+        return model, recorder.tasks
+
+    everything, tasks = run(None)
+    task = tasks[0]
+    model, same_tasks = run([task])
+    assert same_tasks == tasks and 0 < tasks.count(task) < len(tasks)  # 80 chunks span several instructions
+    assert model.buffers["semantic"].pos == model.buffers["action"].pos == tasks.count(task)
+    assert everything.buffers["semantic"].pos == len(tasks)
+
+
+def test_flower_rl_moves_projection_and_expert_with_one_optimizer(pretrained):
+    model = filled(FlowerRL("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    optimizer_params = {id(p) for group in model.joint.actor_optimizer.param_groups for p in group["params"]}
+    assert optimizer_params == {id(p) for p in (*model.policy.projection.parameters(), *model.policy.expert.parameters())}
+    before = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
+    batch = sample_batch(model.buffers["joint"], "joint", 16, model.z_shape, model.a_shape)
+    model.joint.actor_step(batch)
+    assert changed(before["projection"], model.policy.projection) and changed(before["expert"], model.policy.expert)
+    assert not changed(before["backbone"], model.policy.backbone)
+
+
+@pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
+def test_save_load_predicts_the_same_and_learning_continues(algo, pretrained, tmp_path):
+    model = filled(algo("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = algo.load(tmp_path / "model.zip", env=make_env())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    obs, _ = make_env().reset(seed=3)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    for name, loop in model.loops.items():
+        for key, value in loop.state_dict().items():
+            assert th.equal(loaded.loops[name].state_dict()[key], value), (name, key)
+        assert loaded.loops[name].critic_optimizer.state_dict()["state"].keys() == loop.critic_optimizer.state_dict()["state"].keys()
+    counts = {name: int(loop.critic_updates) for name, loop in loaded.loops.items()}
+    steps = loaded.num_timesteps
+    loaded.learn(10, reset_num_timesteps=False)
+    assert loaded.num_timesteps == steps + 10
+    assert all(int(loop.critic_updates) == counts[name] + 10 for name, loop in loaded.loops.items())
+    assert all(b.pos == 50 for b in loaded.buffers.values())
+
+
+def test_same_seed_gives_identical_training(pretrained):
+    runs = [filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST)) for _ in range(2)]
+    for key, value in runs[0].policy.state_dict().items():
+        assert th.equal(runs[1].policy.state_dict()[key], value), key
+    np.testing.assert_array_equal(runs[0].buffers["action"].actions, runs[1].buffers["action"].actions)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(update_ratio="0:1"), "update_ratio must be > 0"),
+    (dict(update_ratio="-5:1"), "is not a ratio like '5:1'"),
+    (dict(update_ratio="fast"), "is not a ratio like '5:1'"),
+    (dict(update_ratio="5:0"), "the semantic side must be > 0"),
+    (dict(update_ratio="3:1", n_action_updates=2, action_policy_delay=1), r"it needs d_s = 3/2"),
+    (dict(update_ratio="5:1", semantic_policy_delay=3), "needs semantic_policy_delay=10, got 3"),
+    (dict(task_set=["open_drawer", "fly_away"]), r"\['fly_away'\] not in CALVIN's 34 subtasks"),
+    (dict(n_action_updates=0), "n_action_updates must be a positive int, got 0"),
+    (dict(recipe="fancy"), "recipe must be 'default' or 'paper_plain'"),
+])
+def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **kwargs)
+
+
+def test_pretrained_policy_for_other_observations_is_refused(tmp_path):
+    rgb = make_env("rgb")
+    policy = VLAPolicy(rgb.observation_space, rgb.action_space, None, backbone="rgb")
+    policy.save(str(tmp_path / "rgb.pt"))
+    with pytest.raises(ValueError, match=r"was built for observations \['lang', 'rgb_gripper', 'rgb_static'"):
+        TEMPO("VLAPolicy", make_env("state"), pretrained=str(tmp_path / "rgb.pt"))
+    with pytest.raises(ValueError, match="policy with a 'backbone' module"):
+        from stable_baselines3.td3.policies import MultiInputPolicy
+
+        class NoParts(TEMPO):
+            policy_aliases = {"MultiInputPolicy": MultiInputPolicy}
+
+        NoParts("MultiInputPolicy", make_env())
