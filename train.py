@@ -1,11 +1,17 @@
 #!/usr/bin/env python
-"""Train on the CALVIN replica: supervised pretraining (SFT) of a VLAPolicy from recorded demonstrations.
+"""Train on the CALVIN replica: SFT of a VLAPolicy from demonstrations, then TEMPO or FlowerRL post-training.
 
-    python -m envs.demos --scenes A B C --episodes 130 --out data/play_abc           # record demonstrations
+    python -m envs.demos --scenes A B C --episodes 250 --out data/play_abc           # record demonstrations
     python train.py --algo sft --demos data/play_abc --backbone state --out runs/sft_state_abc --minutes 30
-    python evaluate.py --model runs/sft_state_abc/policy.pt --scene D --n-chains 1000 --workers 2
+    python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml \
+        --pretrained runs/sft_state_abc/policy.pt --seed 0 --tensorboard-log runs/tb
+    python evaluate.py --model logs/tempo/CalvinReplica-D-v0_1/CalvinReplica-D-v0.zip --n-chains 1000 --workers 2
 
-Rerunning the same command resumes from the run's checkpoint. TensorBoard: ``tensorboard --logdir runs``.
+SFT: rerunning the same command resumes from the run's checkpoint. TEMPO / FlowerRL run through rl-zoo3's
+experiment manager (``rl_zoo3.train``, with these algorithms registered): its YAML configs, EvalCallback
+(``--eval-freq``), CheckpointCallback (``--save-freq``), continuing a run (``-i model.zip``, with the replay buffer
+next to it when saved with ``--save-replay-buffer``) and TensorBoard (``--tensorboard-log``) work as for SB3's own
+algorithms; logs go to ``--log-folder``/ALGO/ENV_N. TensorBoard: ``tensorboard --logdir runs``.
 """
 
 from __future__ import annotations
@@ -17,7 +23,68 @@ from pathlib import Path
 
 from rich.console import Console
 
-ALGOS = ("sft",)
+ALGOS = ("sft", "tempo", "flower_rl")
+ZOO_KEYS = frozenset({"n_timesteps", "policy", "n_envs", "normalize", "frame_stack", "env_wrapper", "vec_env_wrapper",
+                      "callback", "env_kwargs", "monitor_kwargs", "noise_type", "noise_std", "policy_kwargs",
+                      "replay_buffer_class", "replay_buffer_kwargs", "learning_rate"})
+
+
+def rl_algorithms() -> dict:
+    from tempo_sb3 import TEMPO, FlowerRL
+
+    return {"tempo": TEMPO, "flower_rl": FlowerRL}
+
+
+def check_config(path: Path, env_id: str, algo: str) -> dict:
+    """The YAML entry for ``env_id``; any key that is neither rl-zoo3's nor the algorithm's is a ValueError."""
+    import inspect
+
+    import yaml
+
+    from tempo_sb3.tempo import LatentCollector
+
+    if not path.is_file():
+        raise ValueError(f"config file {path} does not exist")
+    config = yaml.safe_load(path.read_text()) or {}
+    if env_id not in config:
+        raise ValueError(f"{path} has no entry for {env_id}; it has {sorted(config)}")
+    cls = rl_algorithms()[algo]
+    accepted = set()
+    for klass in (cls, LatentCollector):
+        accepted |= set(inspect.signature(klass.__init__).parameters) - {"self", "policy", "env", "kwargs"}
+    unknown = sorted(set(config[env_id]) - ZOO_KEYS - accepted)
+    if unknown:
+        raise ValueError(f"{path}: unknown keys for {algo} under {env_id}: {unknown}")
+    return config[env_id]
+
+
+def run_zoo(args) -> int:
+    """Register TEMPO / FlowerRL with rl-zoo3 and hand the run to its experiment manager."""
+    import rl_zoo3
+    import rl_zoo3.exp_manager
+    import rl_zoo3.train
+
+    rl_zoo3.ALGOS.update(rl_algorithms())
+    rl_zoo3.train.ALGOS = rl_zoo3.exp_manager.ALGOS = rl_zoo3.ALGOS
+    argv = ["rl_zoo3", "--algo", args.algo, "--env", args.env, "--conf-file", str(args.conf_file),
+            "--gym-packages", "envs", "--seed", str(args.seed), "--eval-freq", str(args.eval_freq),
+            "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.save_freq),
+            "--log-folder", str(args.log_folder), "--num-threads", str(args.threads), "--device", "cpu"]
+    if args.tensorboard_log:
+        argv += ["--tensorboard-log", str(args.tensorboard_log)]
+    if args.trained_agent:
+        argv += ["--trained-agent", str(args.trained_agent)]
+    if args.n_timesteps:
+        argv += ["--n-timesteps", str(args.n_timesteps)]
+    if args.save_replay_buffer:
+        argv += ["--save-replay-buffer"]
+    if args.progress:
+        argv += ["--progress"]
+    if args.pretrained is not None:
+        argv += ["--hyperparams", f"pretrained:{str(args.pretrained)!r}"]
+    sys.argv = argv
+    rl_zoo3.train.train()
+    return 0
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -32,18 +99,46 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--batch-size", type=int, default=128)
     sft.add_argument("--lr", type=float, default=3e-4)
     sft.add_argument("--ema", type=float, default=None, help="EMA decay of the exported weights (e.g. 0.999)")
-    sft.add_argument("--save-freq", type=int, default=1000, help="checkpoint every N steps")
-    sft.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--save-freq", type=int, default=None,
+                        help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
+    rl = parser.add_argument_group("tempo / flower_rl (rl-zoo3)")
+    rl.add_argument("--env", default="CalvinReplica-D-v0", help="environment id")
+    rl.add_argument("--conf-file", type=Path, default=None, help="rl-zoo3 YAML (default zoo_configs/ALGO.yml)")
+    rl.add_argument("--pretrained", type=Path, default=None, help="the SFT policy.pt to post-train (overrides YAML)")
+    rl.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard folder")
+    rl.add_argument("--eval-freq", type=int, default=-1, help="EvalCallback every N steps (-1: off)")
+    rl.add_argument("--eval-episodes", type=int, default=5, help="instructions per evaluation")
+    rl.add_argument("-i", "--trained-agent", default="", help="a saved model.zip to continue training")
+    rl.add_argument("-n", "--n-timesteps", type=int, default=0, help="override the YAML's n_timesteps")
+    rl.add_argument("--save-replay-buffer", action="store_true", help="save both buffers next to the model")
+    rl.add_argument("-f", "--log-folder", type=Path, default=Path("logs"), help="rl-zoo3 log folder")
+    rl.add_argument("--progress", action="store_true", help="progress bar")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    if args.algo == "sft" and (not args.demos or args.out is None):
-        parser.error("--algo sft needs --demos and --out")
+    if args.algo == "sft":
+        if not args.demos or args.out is None:
+            parser.error("--algo sft needs --demos and --out")
+        args.save_freq = args.save_freq or 1000
+        args.threads = args.threads or 2
+    else:
+        args.save_freq = -1 if args.save_freq is None else args.save_freq
+        args.threads = args.threads or 1
+        args.conf_file = args.conf_file or Path(__file__).resolve().parent / "zoo_configs" / f"{args.algo}.yml"
+        if args.pretrained is not None and not args.pretrained.is_file():
+            parser.error(f"--pretrained {args.pretrained}: no such file")
+        try:
+            check_config(args.conf_file, args.env, args.algo)
+        except ValueError as error:
+            parser.error(str(error))
     return args
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.algo != "sft":
+        return run_zoo(args)
     from tempo_sb3.sft import SFTConfig, train_sft
 
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,

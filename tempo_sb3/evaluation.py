@@ -199,10 +199,12 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
 
 # --- learned policies ------------------------------------------------------------------------------------------
 def load_model(path):
-    """A saved VLAPolicy (``VLAPolicy.save``), with a clear error for a missing or foreign file."""
+    """The VLAPolicy of a saved policy (``VLAPolicy.save``, e.g. SFT's policy.pt) or of a saved TEMPO / FlowerRL
+    model (``model.save``, a .zip), with a clear error for a missing or foreign file."""
     from pathlib import Path
 
     import torch as th
+    from stable_baselines3.common.save_util import load_from_zip_file
 
     from tempo_sb3.policies import VLAPolicy
 
@@ -210,8 +212,13 @@ def load_model(path):
     if not path.is_file():
         raise ValueError(f"model file {path} does not exist")
     try:
+        if path.suffix == ".zip":
+            data, params, _ = load_from_zip_file(path, device="cpu")
+            policy = VLAPolicy(data["observation_space"], data["action_space"], None, **data["policy_kwargs"])
+            policy.load_state_dict(params["policy"])
+            return policy
         return VLAPolicy.load(str(path), device="cpu")
-    except Exception as error:  # a zip, a truncated file, another class's checkpoint
+    except Exception as error:  # a truncated file, another class's checkpoint
         raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error
     finally:
         th.set_num_threads(1)  # inference at batch 1: one thread per process (design.md §4)
@@ -222,9 +229,9 @@ def model_env_settings(path) -> dict:
     policy = load_model(path)
     space = policy.observation_space
     settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
-    if policy.obs_mode == "rgb":
-        settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[0]),
-                                       gripper_resolution=int(space["rgb_gripper"].shape[0]))
+    if policy.obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
+        settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[1]),
+                                       gripper_resolution=int(space["rgb_gripper"].shape[1]))
     return settings
 
 
@@ -233,10 +240,11 @@ class ModelPolicy:
 
     def __init__(self, path, env, seed: int = 0, deterministic: bool = True):
         self.policy = load_model(path)
-        if set(self.policy.observation_space.spaces) != set(env.observation_space.spaces) or any(
-            self.policy.observation_space[k].shape != env.observation_space[k].shape
-            for k in env.observation_space.spaces
-        ):
+        ours, theirs = env.observation_space.spaces, self.policy.observation_space.spaces
+        # an RL model trained on images saw them channel-first (SB3's VecTransposeImage): transpose for it
+        self.transpose = [k for k in ours if k in theirs and len(ours[k].shape) == 3
+                          and theirs[k].shape == (ours[k].shape[2], *ours[k].shape[:2])]
+        if set(theirs) != set(ours) or any(theirs[k].shape != ours[k].shape for k in ours if k not in self.transpose):
             raise ValueError(f"{path} was built for observations {self.policy.observation_space}, the env gives "
                              f"{env.observation_space}")
         if self.policy.action_space.shape != env.action_space.shape:
@@ -250,4 +258,6 @@ class ModelPolicy:
         th.manual_seed(int(np.random.SeedSequence([self.seed, int(chain_id)]).generate_state(1)[0]))
 
     def __call__(self, obs) -> np.ndarray:
+        if self.transpose:
+            obs = {k: np.transpose(v, (2, 0, 1)) if k in self.transpose else v for k, v in obs.items()}
         return self.policy.predict(obs, deterministic=self.deterministic)[0]

@@ -1,0 +1,93 @@
+"""zoo_configs/ (rl-zoo3 YAML) and train.py's TEMPO / FlowerRL mode through rl-zoo3's experiment manager."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch as th
+
+import envs  # noqa: F401
+from tempo_sb3 import TEMPO, VLAPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((ROOT / "zoo_configs").glob("*.yml"))
+
+
+@pytest.fixture()
+def train_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
+    import train
+
+    return train
+
+
+def test_there_is_a_config_per_variant():
+    names = {p.stem for p in CONFIGS}
+    assert {"tempo", "flower_rl", "tempo_paper_plain", "flower_rl_paper_plain", "tempo_rho_1_1", "tempo_rho_10_1",
+            "tempo_no_projection_update", "tempo_no_expert_update", "tempo_single_task"} <= names
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_rl_zoo3_reads_every_config(path, train_module):
+    import rl_zoo3
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    algo = "flower_rl" if path.stem.startswith("flower_rl") else "tempo"
+    train_module.check_config(path, "CalvinReplica-D-v0", algo)
+    rl_zoo3.ALGOS.update(train_module.rl_algorithms())
+    manager = ExperimentManager(argparse.Namespace(), algo, "CalvinReplica-D-v0", "/tmp/unused",
+                                config=str(path), n_timesteps=0)
+    hyperparams, _ = manager.read_hyperparameters()
+    assert hyperparams["policy"] == "VLAPolicy" and hyperparams["n_timesteps"] > 0
+    kwargs = {k: v for k, v in hyperparams.items() if k not in train_module.ZOO_KEYS}
+    cls = train_module.rl_algorithms()[algo]
+    env = gym.make("CalvinReplica-D-v0", **hyperparams["env_kwargs"])
+    small = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
+                      backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+    pretrained = Path("/tmp") / f"zoo_test_policy_{path.stem}.pt"
+    small.save(str(pretrained))
+    model = cls("VLAPolicy", env, **{**kwargs, "pretrained": str(pretrained), "buffer_size": 100})
+    assert model.recipe == hyperparams.get("recipe", "default")
+    if "update_ratio" in kwargs:
+        assert str(model.frequencies["rho"]) == kwargs["update_ratio"].replace(":1", "")
+
+
+def test_unknown_config_keys_are_refused(train_module, tmp_path, capsys):
+    bad = tmp_path / "bad.yml"
+    bad.write_text((ROOT / "zoo_configs" / "tempo.yml").read_text() + "  update_rato: '5:1'\n")
+    with pytest.raises(SystemExit):
+        train_module.parse_args(["--algo", "tempo", "--conf-file", str(bad)])
+    assert "unknown keys for tempo under CalvinReplica-D-v0: ['update_rato']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_module.parse_args(["--algo", "tempo", "--env", "CalvinReplica-E-v0"])
+    assert "has no entry for CalvinReplica-E-v0" in capsys.readouterr().err
+
+
+def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tmp_path, monkeypatch):
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+    th.manual_seed(0)
+    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
+                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+    policy.save(str(tmp_path / "sft.pt"))
+    config = tmp_path / "tempo.yml"
+    config.write_text((ROOT / "zoo_configs" / "tempo.yml").read_text().replace("learning_starts: 500",
+                                                                                "learning_starts: 10")
+                      .replace("batch_size: 256", "batch_size: 8").replace("buffer_size: 100000", "buffer_size: 500"))
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    common = ["--conf-file", str(config), "-f", str(tmp_path / "logs"), "--seed", "1"]
+    assert train_module.main(["--algo", "tempo", "--pretrained", str(tmp_path / "sft.pt"), "-n", "30",
+                              "--save-replay-buffer", *common]) == 0
+    run = tmp_path / "logs" / "tempo" / "CalvinReplica-D-v0_1"
+    model = TEMPO.load(run / "CalvinReplica-D-v0.zip")
+    assert model.num_timesteps == 30 and int(model.action.critic_updates) == 20
+    assert (run / "replay_buffer.pkl").is_file()
+    assert train_module.main(["--algo", "tempo", "-i", str(run / "CalvinReplica-D-v0.zip"), "-n", "15", *common]) == 0
+    continued = TEMPO.load(tmp_path / "logs" / "tempo" / "CalvinReplica-D-v0_2" / "CalvinReplica-D-v0.zip")
+    # rl-zoo3 restarts num_timesteps when continuing (learning_starts applies again: 5 rounds in 15 steps);
+    # the loops' counters carry on (and both buffers, loaded from replay_buffer.pkl: rl-zoo3 says "Loading replay
+    # buffer"; they are not saved again here, see test_tempo for their round trip)
+    assert int(continued.action.critic_updates) == 25

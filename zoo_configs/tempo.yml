@@ -1,0 +1,21 @@
+# TEMPO on the CALVIN replica (rl-zoo3 format: keyed by env id). Post-trains a saved VLAPolicy (train.py --algo sft).
+#   python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml --seed 0
+# Keys other than rl-zoo3's (n_timesteps, policy, env_kwargs, ...) are TEMPO's constructor arguments.
+CalvinReplica-D-v0:
+  n_timesteps: 20000            # chunks (one RL step = one 10 x 7 chunk)
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_abc/policy.pt'
+  update_ratio: '5:1'           # rho = f_a / f_s (eq. 14): d_s = 10 with N_a = N_s = 1, d_a = 2
+  n_action_updates: 1
+  n_semantic_updates: 1
+  action_policy_delay: 2
+  buffer_size: 100000
+  learning_starts: 500
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  latent_noise: 0.05
+  action_noise_std: 0.1
+  critic_lr: 0.0003
+  recipe: 'default'             # critic warm-up, targets clipped to [0, 1], BC anchor, actor grad clip (design.md §3b)

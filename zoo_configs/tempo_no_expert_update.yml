@@ -1,0 +1,11 @@
+# Table II: "w/o expert update": the action actor never moves; only pi^s adapts.
+CalvinReplica-D-v0:
+  n_timesteps: 20000
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_abc/policy.pt'
+  update_ratio: '5:1'
+  update_expert: false
+  buffer_size: 100000
+  learning_starts: 500
+  batch_size: 256

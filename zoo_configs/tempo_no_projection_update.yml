@@ -1,0 +1,11 @@
+# Table II: "w/o projection update": the semantic actor never moves (its critic still learns); only pi^a adapts.
+CalvinReplica-D-v0:
+  n_timesteps: 20000
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_abc/policy.pt'
+  update_ratio: '5:1'
+  update_projection: false
+  buffer_size: 100000
+  learning_starts: 500
+  batch_size: 256

@@ -1,0 +1,11 @@
+# Table IV: post-training on one subtask only (task_set): only its transitions enter the buffers.
+CalvinReplica-D-v0:
+  n_timesteps: 20000
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_abc/policy.pt'
+  update_ratio: '5:1'
+  task_set: ['open_drawer']
+  buffer_size: 100000
+  learning_starts: 500
+  batch_size: 256
