@@ -6,9 +6,11 @@ current position, a little ahead of it along the push direction -- until the joi
 light toggled). If the hand loses the handle on the way (a perturbation, a slip), the skill backs off and starts
 over from the approach.
 
-Generic primitives defined here (candidates for motion.py): ``reach`` (move_to that ends on the real TCP, tolerates
-injected noise, corrects the IK's steady error and stalls), ``hold_pose``, ``push`` (closed-loop pushing or pulling
-of a moving handle), ``tilted_euler`` (TCP pointing down, tipped toward +y) and ``fingertip_edges``.
+Moves use ``motion.track`` with the goal clipped into the workspace box, an integral term against the IK's steady
+error of up to ~1 cm near the edge of the arm's reach (the switch at x = 0.30, the far side of the door; ``IK_BIAS``)
+and an early end once the TCP stalls with the integral term used up (``PATIENCE``). Defined here: ``push``
+(closed-loop pushing or pulling of a moving handle), ``tilted_euler`` (TCP pointing down, tipped toward +y) and
+``fingertip_edges``.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from envs.experts import landmarks
-from envs.experts.motion import CLOSE, OPEN, down_euler, servo_action, tcp_position
-from envs.robot import WORKSPACE_HIGH, WORKSPACE_LOW, wrap_angle
+from envs.experts.motion import CLOSE, OPEN, down_euler, hold_pose, servo_action, tcp_position, track
+from envs.robot import WORKSPACE_HIGH, WORKSPACE_LOW
 from envs.scene import CABINET_TOP, CABINET_Y, DRAWER_KNOB, SLIDE_HANDLE_SIZE, SWITCH_AXIS, SWITCH_LEVER, SWITCH_ON
 
 KNOB_GRASP_YAW = np.pi / 2  # fingers along world x, across the knob's 2 cm width
@@ -30,6 +32,8 @@ FINGER_HALF_DEPTH = 0.010  # half the fingers' 2 cm width, along world y at PUSH
 FINGER_HALF_THICK = 0.012  # half the closed fingers' 2 x 1.2 cm, along world x at PUSH_YAW
 ATTEMPTS = 3  # approaches before a skill gives up
 SAFE_Z = 0.60  # TCP height at which the hand travels over the table, blocks, button and door
+IK_BIAS = 0.02  # m per axis the integral term may shift a move's target by (motion.track's max_bias)
+PATIENCE = 2  # settled steps without getting closer before a move ends (unreachable, blocked, bias used up)
 
 AXIS = np.array(SWITCH_AXIS)
 
@@ -57,48 +61,6 @@ def fingertip_edges(tilt: float) -> tuple[np.ndarray, np.ndarray]:
     return FINGER_TIP * along + FINGER_HALF_DEPTH * front, FINGER_TIP * along - FINGER_HALF_DEPTH * front
 
 
-def reach(env, position, euler, gripper, tolerance=0.005, max_steps=60, max_offset=0.02):
-    """Move the TCP to a pose; ends when the real TCP is there (position within ``tolerance``, orientation within
-    0.05 rad), whatever the commanded target does, so that noise injected into the actions does not stall it.
-
-    - The IK leaves a steady error of up to ~1 cm near the edge of the arm's reach (the switch at x = 0.30, the
-      far side of the door): once the TCP has stopped short, the commanded target is offset by the remaining
-      error (integral action, at most ``max_offset``), so the real TCP gets there.
-    - The target is kept inside the workspace box (``move_to`` would wait out ``max_steps`` for an outside one),
-      and the move ends when the TCP stalls with the offset used up (unreachable or blocked).
-    """
-    position = np.clip(np.asarray(position, float), WORKSPACE_LOW, WORKSPACE_HIGH)
-    euler = np.asarray(euler, float)
-    offset = np.zeros(3)
-    last, last_orn = env.robot.tcp_pose()
-    for _ in range(max_steps):
-        now, orn = env.robot.tcp_pose()
-        error = position - now
-        if np.all(np.abs(wrap_angle(euler - orn)) < 0.05) and np.linalg.norm(error) < tolerance:
-            return
-        command = np.clip(position + offset, WORKSPACE_LOW, WORKSPACE_HIGH)
-        commanded = np.linalg.norm(command - env.robot.target_pos) < 0.004 and np.all(
-            np.abs(wrap_angle(euler - env.robot.target_orn)) < 0.01)  # the target has (about) arrived
-        stalled = np.linalg.norm(now - last) < 5e-4 and np.all(np.abs(wrap_angle(orn - last_orn)) < 0.005)
-        if commanded and stalled:  # the TCP stopped short of the goal: offset the target by what is missing
-            new_offset = np.clip(offset + error, -max_offset, max_offset)
-            if np.linalg.norm(error) < tolerance or np.allclose(new_offset, offset, atol=5e-4):
-                return  # there in position (the orientation is as close as the arm gets), or no better
-            offset = new_offset
-            command = np.clip(position + offset, WORKSPACE_LOW, WORKSPACE_HIGH)
-        last, last_orn = now, orn
-        yield servo_action(env, command, euler, gripper)
-
-
-def hold_pose(env, steps: int, gripper: float, position=None, euler=None):
-    """Hold a fixed pose (by default the commanded one at the start) while the fingers move: unlike ``hold``, it
-    pulls the target back when injected noise pushes it away, instead of keeping the perturbed target."""
-    position = env.robot.target_pos.copy() if position is None else np.asarray(position, float)
-    euler = env.robot.target_orn.copy() if euler is None else np.asarray(euler, float)
-    for _ in range(steps):
-        yield servo_action(env, position, euler, gripper)
-
-
 def _joint(env, name: str) -> float:
     return env.table.articulation()[name]
 
@@ -107,10 +69,12 @@ def _clear(env, euler, gripper):
     """Leave the sliding cabinet toward the robot if the hand is inside it, then rise to travel height."""
     pos = tcp_position(env)
     if pos[1] > CABINET_Y[0] - 0.02 and pos[2] < CABINET_TOP + 0.05:
-        yield from reach(env, (pos[0], CABINET_Y[0] - 0.06, pos[2]), euler, gripper, tolerance=0.02, max_steps=40)
+        yield from track(env, (pos[0], CABINET_Y[0] - 0.06, pos[2]), euler, gripper, tolerance=0.02, max_steps=40,
+                         max_bias=IK_BIAS, patience=PATIENCE, clip_to_workspace=True)
     pos = tcp_position(env)
     if pos[2] < SAFE_Z - 0.01:
-        yield from reach(env, (pos[0], pos[1], SAFE_Z), euler, gripper, tolerance=0.02, max_steps=40)
+        yield from track(env, (pos[0], pos[1], SAFE_Z), euler, gripper, tolerance=0.02, max_steps=40,
+                         max_bias=IK_BIAS, patience=PATIENCE, clip_to_workspace=True)
 
 
 def _approach(env, target, euler, gripper, entry=(0.0, 0.0, APPROACH), travel_z=SAFE_Z, tolerance=0.005):
@@ -125,12 +89,15 @@ def _approach(env, target, euler, gripper, entry=(0.0, 0.0, APPROACH), travel_z=
     over = np.array([start[0], start[1], max(start[2], travel_z)])
     front_y = CABINET_Y[0] - 0.03
     if over[1] > front_y:
-        yield from reach(env, (over[0], front_y, max(over[2], tcp_position(env)[2])), euler, gripper,
-                         tolerance=0.02, max_steps=60)
-    yield from reach(env, over, euler, gripper, tolerance=0.015, max_steps=80)
+        yield from track(env, (over[0], front_y, max(over[2], tcp_position(env)[2])), euler, gripper,
+                         tolerance=0.02, max_steps=60, max_bias=IK_BIAS, patience=PATIENCE, clip_to_workspace=True)
+    yield from track(env, over, euler, gripper, tolerance=0.015, max_steps=80, max_bias=IK_BIAS, patience=PATIENCE,
+                     clip_to_workspace=True)
     if over[2] - start[2] > 0.005:
-        yield from reach(env, start, euler, gripper, tolerance=0.01, max_steps=40)
-    yield from reach(env, target, euler, gripper, tolerance=tolerance, max_steps=40)
+        yield from track(env, start, euler, gripper, tolerance=0.01, max_steps=40, max_bias=IK_BIAS,
+                         patience=PATIENCE, clip_to_workspace=True)
+    yield from track(env, target, euler, gripper, tolerance=tolerance, max_steps=40, max_bias=IK_BIAS,
+                     patience=PATIENCE, clip_to_workspace=True)
 
 
 def push(env, contact, direction, done, euler, *, press=(0, 0, 0), lead=0.03, speed=0.6, lost=0.025, max_steps=150,
@@ -154,15 +121,14 @@ def push(env, contact, direction, done, euler, *, press=(0, 0, 0), lead=0.03, sp
         if np.linalg.norm(error - along * direction) > lost or not -lost < along < 0.015 or slipped():
             return False
         target = np.clip(c + lead * direction + np.asarray(press), WORKSPACE_LOW, WORKSPACE_HIGH)
-        action = servo_action(env, target, euler, gripper)
-        action[:3] *= speed
-        yield action
+        yield servo_action(env, target, euler, gripper, speed)
     return False
 
 
 def _retreat(env, offset, euler, gripper=CLOSE):
     """Back off by ``offset`` from where the hand is (a short move; it need not get all the way)."""
-    yield from reach(env, tcp_position(env) + np.asarray(offset), euler, gripper, tolerance=0.02, max_steps=20)
+    yield from track(env, tcp_position(env) + np.asarray(offset), euler, gripper, tolerance=0.02, max_steps=20,
+                     max_bias=IK_BIAS, patience=PATIENCE, clip_to_workspace=True)
 
 
 # --- drawer ---------------------------------------------------------------------------------------------------

@@ -19,10 +19,11 @@ push_into_drawer needs the block to start touching only the table top). A block 
 button's plate, scene B) is first slid, held in the hand on the table top and turned if need be, to where they
 can.
 
-Primitives here that other families may want (candidates for motion.py): ``track`` (servo to a goal re-read
-every step, with an integral term against the IK's offset near the edge of the reach), ``wait``, ``Box`` /
-``boxes_overlap`` / ``footprint`` (block footprints as oriented rectangles), ``predicted_j7`` (wrist joint 7
-after a yaw change, to pick a turning direction that keeps it in range).
+Moves use ``motion.track`` with an integral term against the IK's offset near the edge of the reach (1.4 cm at
+x = 0.37 on the table top; ``IK_BIAS``, smaller on the way down, ``LANDING_BIAS``) and give up after ``PATIENCE``
+settled steps without progress. Footprints here are oriented rectangles in the table plane (``Box``,
+``boxes_overlap``), unlike pick_place's 3-D boxes; ``motion.predicted_j7`` gives wrist joint 7 after a yaw change,
+to pick a turning direction that keeps it in range.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from envs.experts import landmarks
-from envs.experts.motion import CLOSE, OPEN, Actions, down_euler, servo_action, tcp_position
+from envs.experts.motion import (CLOSE, J7_LIMIT, OPEN, Actions, down_euler, gripper_width, hold, predicted_j7,
+                                 safe_yaw, servo_action, tcp_position, track, turn_cost)
 from envs.robot import BASE_POSITION, MAX_REL_POS, wrap_angle
 from envs.scene import CABINET_Y, DRAWER_SIZE, SLIDE_HANDLE_SIZE, TABLE_TOP
 
@@ -59,10 +61,12 @@ FRONT_MARGIN = 0.015  # and its front face this far behind the front edge (a blo
 ROTATE_ANGLE = 1.5  # rad; the oracle needs more than 60 deg (1.05 rad)
 ROTATE_LIFT = 0.025  # the held block turns this high: the hand's underside then clears the door's top
 RELEASE_HEIGHT = 0.004  # the block drops this far when the fingers open
-J7_LIMIT = 2.65  # keep wrist joint 7 (limits +-2.8973) this far inside, with the IK's slack
 ROTATE_CLEARANCE = 0.012  # free space kept around the disc the turning block sweeps
 MAX_SHIFT = 0.06  # how far a block may be carried to turn freely (the oracle allows 0.1 m)
 GRASP_TRIES = 3
+IK_BIAS = 0.06  # m per axis the integral term may shift the target by (motion.track's max_bias)
+LANDING_BIAS = 0.015  # on the way down: a finger landing on something must not wind the target up
+PATIENCE = 10  # settled steps without getting closer before a move gives up (out of reach, blocked)
 
 # --- push -------------------------------------------------------------------------------------------------------
 PUSH_Z = TABLE_TOP + 0.018  # TCP height while pushing: fingertips 5 mm above the table top
@@ -86,57 +90,12 @@ MAX_SIDE_PUSH = 0.06  # a block farther than this from the tray's x range is sli
 
 
 # ================================================================================================================
-# generic primitives
+# travel, and reading the blocks
 # ================================================================================================================
-def track(env, target: Callable[[], np.ndarray], euler, gripper: float, tolerance: float = 0.004,
-          max_steps: int = 80, speed: float = 1.0, compensate: bool = True, patience: int = 10,
-          max_bias: float = 0.06) -> Actions:
-    """Servo the TCP to a goal re-evaluated every step; ends when the real TCP is within ``tolerance``.
-
-    Near the edge of the arm's reach CALVIN's null-space IK leaves the TCP off its target by up to several cm
-    (1.4 cm at x = 0.37 on the table top). With ``compensate`` the commanded target is shifted by the settled
-    error (an integral term, at most ``max_bias`` per axis). Ends early once the TCP has stopped getting closer for ``patience`` steps (a goal
-    out of reach, or blocked).
-    """
-    euler = np.asarray(euler, dtype=float)
-    bias = np.zeros(3)
-    last_tcp, best, stale = tcp_position(env), np.inf, 0
-    for _ in range(max_steps):
-        goal = np.asarray(target(), dtype=float)
-        tcp = tcp_position(env)
-        error = goal - tcp
-        # the real TCP orientation (the target's may carry injected noise), to 2.3 degrees
-        orn_done = bool(np.all(np.abs(wrap_angle(euler - env.robot.tcp_pose()[1])) < 0.04))
-        if orn_done and np.linalg.norm(error) < tolerance:
-            return
-        command = goal + bias
-        settled = np.linalg.norm(command - env.robot.target_pos) < 1e-3 and np.linalg.norm(tcp - last_tcp) < 1e-3
-        if compensate and settled:
-            bias = np.clip(bias + 0.8 * error, -max_bias, max_bias)
-            command = goal + bias
-        if settled:  # the target is where it should be but the TCP no longer moves: blocked or out of reach
-            stale = stale + 1 if np.linalg.norm(error) > best - 5e-4 else 0
-            best = min(best, float(np.linalg.norm(error)))
-            if stale >= patience:
-                return
-        last_tcp = tcp
-        action = servo_action(env, command, euler, gripper)
-        action[:3] *= speed
-        yield action
-
-
-def wait(env, steps: int, gripper: float, done: Callable[[], bool] | None = None) -> Actions:
-    """Hold the target pose for ``steps`` steps or until ``done()``."""
-    for _ in range(steps):
-        if done is not None and done():
-            return
-        yield servo_action(env, env.robot.target_pos, env.robot.target_orn, gripper)
-
-
 def lift_off(env, gripper: float, height: float = 0.06) -> Actions:
     """Straight up from where the TCP is."""
     up = tcp_position(env) + [0, 0, height]
-    yield from track(env, lambda: up, env.robot.target_orn.copy(), gripper, tolerance=0.01, max_steps=30)
+    yield from track(env, up, None, gripper, tolerance=0.01, max_steps=30, max_bias=IK_BIAS, patience=PATIENCE)
 
 
 def transit(env, goal_xy: Callable[[], np.ndarray], euler, gripper: float) -> Actions:
@@ -146,26 +105,18 @@ def transit(env, goal_xy: Callable[[], np.ndarray], euler, gripper: float) -> Ac
     tcp = tcp_position(env)
     low = tcp[2] < SAFE_Z - 0.03 and np.linalg.norm(tcp[:2] - goal_xy()) > 0.02
     if low and gripper_width(env) < 0.07:
-        yield from wait(env, 6, OPEN)
+        yield from hold(env, 6, OPEN)
     if tcp[1] > CABINET_Y[0] - 0.01 and tcp[2] < SAFE_Z + 0.03 and under_cabinet_front(env, tcp[0]):
         out = np.array([tcp[0], CABINET_Y[0] - 0.08, max(tcp[2], PUSH_Z + 0.02)])
-        yield from track(env, lambda: out, env.robot.target_orn.copy(), OPEN, tolerance=0.02, compensate=False)
+        yield from track(env, out, None, OPEN, tolerance=0.02, patience=PATIENCE)
     if low:
         up = np.append(tcp_position(env)[:2], SAFE_Z)
-        yield from track(env, lambda: up, env.robot.target_orn.copy(), OPEN, tolerance=0.02, compensate=False)
-    yield from track(env, lambda: np.append(goal_xy(), SAFE_Z), euler, gripper, tolerance=0.03, compensate=False)
-
-
-def gripper_width(env) -> float:
-    return float(sum(s[0] for s in env.p.getJointStates(env.robot.uid, env.robot.finger_joints)))
+        yield from track(env, up, None, OPEN, tolerance=0.02, patience=PATIENCE)
+    yield from track(env, lambda: np.append(goal_xy(), SAFE_Z), euler, gripper, tolerance=0.03, patience=PATIENCE)
 
 
 def block_position(env, color: str) -> np.ndarray:
     return landmarks.block_pose(env, color)[0]
-
-
-def block_velocity(env, color: str) -> np.ndarray:
-    return np.array(env.p.getBaseVelocity(env.table.blocks[f"block_{color}"])[0])
 
 
 def _unit(v) -> np.ndarray:
@@ -246,32 +197,6 @@ def rear_clear(env, center, closing: float) -> bool:
 
 
 # --- the wrist ---------------------------------------------------------------------------------------------------
-def _azimuth(xy) -> float:
-    return float(np.arctan2(xy[1] - BASE_POSITION[1], xy[0] - BASE_POSITION[0]))
-
-
-def predicted_j7(env, yaw: float, xy) -> float:
-    """Joint 7 once the TCP points down at ``yaw`` over ``xy``, turned from the current pose the short way round.
-
-    With the hand pointing down, joint 7 turns against the TCP yaw and with the arm's azimuth about its base
-    (measured over the table: j7 ~ azimuth - 0.15 - (yaw - 1.5), within 0.1 rad).
-    """
-    robot = env.robot
-    j7 = env.p.getJointState(robot.uid, robot.arm_joints[6])[0]
-    tcp, euler = robot.tcp_pose()
-    return j7 - float(wrap_angle(yaw - euler[2])) + _azimuth(xy) - _azimuth(tcp)
-
-
-def turn_cost(env, yaw: float) -> float:
-    return abs(float(wrap_angle(yaw - env.robot.target_orn[2])))
-
-
-def safe_yaw(env, options: Sequence[float], xy) -> float:
-    """Of equivalent TCP yaws, the one reached with the least wrist travel that keeps joint 7 in range."""
-    return float(min(options, key=lambda yaw: turn_cost(env, yaw)
-                     + (10.0 if abs(predicted_j7(env, yaw, xy)) > J7_LIMIT else 0.0)))
-
-
 def closing_angle(yaw: float) -> float:
     """World angle of the fingers' closing axis at TCP yaw ``yaw`` (they close along (sin, -cos) yaw)."""
     return yaw - np.pi / 2
@@ -312,15 +237,16 @@ def grasp(env, color: str, psi: float) -> Actions:
         return block_position(env, color)
 
     yield from transit(env, lambda: block()[:2], euler, OPEN)
-    yield from track(env, lambda: block() + [0, 0, APPROACH], euler, OPEN, tolerance=0.006)
-    # a small integral term only on the way down: a finger landing on something must not wind the target up
-    yield from track(env, lambda: block() + [0, 0, 0.005], euler, OPEN, tolerance=0.004, max_bias=0.015)
-    yield from wait(env, 15, CLOSE)
+    yield from track(env, lambda: block() + [0, 0, APPROACH], euler, OPEN, tolerance=0.006, max_bias=IK_BIAS,
+                     patience=PATIENCE)
+    yield from track(env, lambda: block() + [0, 0, 0.005], euler, OPEN, tolerance=0.004, max_bias=LANDING_BIAS,
+                     patience=PATIENCE)
+    yield from hold(env, 15, CLOSE)
 
 
 def release(env) -> Actions:
     """Open the fingers, then go straight up."""
-    yield from wait(env, 8, OPEN)
+    yield from hold(env, 8, OPEN)
     yield from lift_off(env, OPEN)
 
 
@@ -380,13 +306,14 @@ def rotate_block(color: str, turn: float):
             lifted = np.array([spot[0], spot[1], held[2] + ROTATE_LIFT])
             grip, turned = down_euler(psi0), down_euler(psi0 + turn)
             # Lift first, then carry to the free spot (if any) while turning: the block touches only the robot.
-            yield from track(env, lambda: np.array([held[0], held[1], lifted[2]]), grip, CLOSE, max_steps=20)
+            yield from track(env, np.array([held[0], held[1], lifted[2]]), grip, CLOSE, max_steps=20,
+                             max_bias=IK_BIAS, patience=PATIENCE)
             if block_position(env, color)[2] < z0 + ROTATE_LIFT / 2:
                 yield from release(env)  # the grasp missed (a perturbation, a slip): try again
                 continue
-            yield from track(env, lambda: lifted, turned, CLOSE, max_steps=60)
-            yield from track(env, lambda: lifted - [0, 0, ROTATE_LIFT - RELEASE_HEIGHT], turned, CLOSE,
-                             tolerance=0.003, max_steps=20)
+            yield from track(env, lifted, turned, CLOSE, max_steps=60, max_bias=IK_BIAS, patience=PATIENCE)
+            yield from track(env, lifted - [0, 0, ROTATE_LIFT - RELEASE_HEIGHT], turned, CLOSE, tolerance=0.003,
+                             max_steps=20, max_bias=IK_BIAS, patience=PATIENCE)
             yield from release(env)
             return
 
@@ -404,7 +331,8 @@ def drag_block(env, color: str, goal_xy, turn: float = 0.0) -> Actions:
     yield from grasp(env, color, psi)
     held = tcp_position(env)
     goal = np.array([goal_xy[0], goal_xy[1], held[2] - 0.002])  # pressed lightly onto the table: it slides
-    yield from track(env, lambda: goal, down_euler(psi + turn), CLOSE, tolerance=0.006, max_steps=60, speed=0.5)
+    yield from track(env, goal, down_euler(psi + turn), CLOSE, tolerance=0.006, max_steps=60, speed=0.5,
+                     max_bias=IK_BIAS, patience=PATIENCE)
     yield from release(env)
 
 
@@ -587,8 +515,10 @@ def push_leg(env, color: str, start, end, let_go: Callable[[], bool] | None = No
         return np.append(plan_pusher(env, footprint(env, color), d).start, PUSH_Z)
 
     yield from transit(env, lambda: down_point()[:2], euler, CLOSE)
-    yield from track(env, lambda: down_point() + [0, 0, APPROACH], euler, CLOSE, tolerance=0.006)
-    yield from track(env, down_point, euler, CLOSE, tolerance=0.004, max_steps=40, max_bias=0.015)
+    yield from track(env, lambda: down_point() + [0, 0, APPROACH], euler, CLOSE, tolerance=0.006, max_bias=IK_BIAS,
+                     patience=PATIENCE)
+    yield from track(env, down_point, euler, CLOSE, tolerance=0.004, max_steps=40, max_bias=LANDING_BIAS,
+                     patience=PATIENCE)
     history = []
     for _ in range(150):
         b = footprint(env, color)
@@ -614,7 +544,7 @@ def push_leg(env, color: str, start, end, let_go: Callable[[], bool] | None = No
         yield servo_action(env, goal, euler, CLOSE)
     # back off along the leg and up, fast, so that a sliding block leaves the fingers
     away = tcp_position(env) + np.append(-0.03 * d, 0.03)
-    yield from track(env, lambda: away, euler, CLOSE, tolerance=0.01, max_steps=8, compensate=False)
+    yield from track(env, away, euler, CLOSE, tolerance=0.01, max_steps=8, patience=PATIENCE)
 
 
 def push_block_x(color: str, sign: float):
@@ -659,7 +589,7 @@ def push_block_x(color: str, sign: float):
                 xs.clear()
                 last = k == len(path) - 2
                 yield from push_leg(env, color, a, b, let_go=enough if last else None, speed=speed)
-            yield from wait(env, 20, CLOSE, done=lambda: np.linalg.norm(block_velocity(env, color)) < 0.005)
+            yield from hold(env, 20, CLOSE, until=lambda: np.linalg.norm(landmarks.block_velocity(env, color)) < 0.005)
         yield from lift_off(env, CLOSE, 0.05)
 
     return skill

@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from envs.experts import landmarks
-from envs.experts.motion import CLOSE, OPEN, servo_action, tcp_position
-from envs.robot import MAX_REL_ORN, MAX_REL_POS, wrap_angle
+from envs.experts.motion import CLOSE, OPEN, carry_block, hold_pose, servo_action, track
+from envs.robot import wrap_angle
 from envs.scene import CABINET_Y, PLANK_TOP, TABLE_TOP, slide_handle_center
 
 SLIDER_TILT = np.radians(55)  # approach this far from vertical (see the module doc)
@@ -225,104 +225,31 @@ def place_tilt(env, color: str) -> float:
     return min(PLACE_TILTS, key=slope)
 
 
-# --- primitives (generic; candidates for motion.py) ---------------------------------------------------------------
-# Done-tests read the real TCP (or block), never the exact target: with noise injected into the actions (demo
-# recording) the target never sits exactly on the goal, and with a 1 kg block in the fingers the arm sags ~1 cm
-# below it. A move ends when the TCP is within tolerance, or when the target is near the goal and the TCP has
-# stopped getting closer for STALL_STEPS steps.
-STALL_STEPS = 4
-
-
-class _Progress:
-    """Tracks whether an error is still shrinking (by at least ``min_gain`` within ``patience`` steps)."""
-
-    def __init__(self, patience: int = STALL_STEPS, min_gain: float = 5e-4):
-        self.best, self.stalled, self.patience, self.min_gain = np.inf, 0, patience, min_gain
-
-    def stalls(self, error: float) -> bool:
-        if error < self.best - self.min_gain:
-            self.best, self.stalled = error, 0
-        else:
-            self.stalled += 1
-        return self.stalled >= self.patience
-
-
-def _target_near(env, position, euler, pos_tol: float = 3e-3, orn_tol: float = 0.03) -> bool:
-    return (np.linalg.norm(np.asarray(position) - env.robot.target_pos) < pos_tol
-            and np.max(np.abs(wrap_angle(np.asarray(euler) - env.robot.target_orn))) < orn_tol)
-
-
-def _synced_action(env, position, euler, gripper: float, speed: float) -> np.ndarray:
-    """Relative action toward (position, euler) with translation and rotation advancing by the same fraction."""
-    dpos = (np.asarray(position) - env.robot.target_pos) / MAX_REL_POS
-    dorn = wrap_angle(np.asarray(euler) - env.robot.target_orn) / MAX_REL_ORN
-    n = max(1.0, float(np.max(np.abs(dpos))) / speed, float(np.max(np.abs(dorn))))
-    return np.concatenate([dpos / n, dorn / n, [gripper]]).astype(np.float32)
-
-
-def reach(env, position, euler, gripper: float, tolerance: float = 0.005, max_steps: int = 80,
-          speed: float = 1.0, synced: bool = False):
-    """Move the TCP to (position, euler); noise- and load-tolerant done-test (see above).
-
-    ``synced``: translation and rotation end together (the hand swings round while travelling, e.g. from pointing
-    down to tilted into the cabinet); otherwise ``servo_action``, which turns at most 0.05 rad a step per axis
-    independently and so may finish a large turn on the spot.
-    """
-    position, euler = np.asarray(position, dtype=float), np.asarray(euler, dtype=float)
-    progress = _Progress()
-    for _ in range(max_steps):
-        tcp, orn = env.robot.tcp_pose()
-        error = float(np.linalg.norm(position - tcp))
-        turned = np.max(np.abs(wrap_angle(euler - orn))) < 0.05
-        if error < tolerance and turned:
-            return
-        if _target_near(env, position, euler) and progress.stalls(error):
-            return
-        if synced:
-            yield _synced_action(env, position, euler, gripper, speed)
-        else:
-            action = servo_action(env, position, euler, gripper)
-            action[:3] *= speed
-            yield action
-
-
-def hold_pose(env, steps: int, gripper: float):
-    """Keep the pose the target has now (fixed, so that injected noise is corrected, not accumulated)."""
-    position, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
-    for _ in range(steps):
-        yield servo_action(env, position, euler, gripper)
+# --- moves --------------------------------------------------------------------------------------------------------
+# ``motion.track`` without an integral term: the moves end on the real TCP (or block) within tolerance, or once the
+# target is at the goal and the TCP has stopped getting closer for PATIENCE steps (with a 1 kg block in the fingers
+# the arm sags ~1 cm below its target; the next move, or the guarded descent, takes it from where it is).
+PATIENCE = 4
 
 
 def move_block_to(env, color: str, goal, euler, gripper: float = CLOSE, max_steps: int = 80, speed: float = 1.0,
                   tolerance: float = 0.004, lowest_z: float | None = None, max_tcp_y: float | None = None):
-    """Carry the HELD block so that its centre reaches ``goal``, with the TCP at ``euler``; closed loop.
+    """Carry the HELD block so that its centre reaches ``goal`` (``motion.carry_block``), with the TCP at ``euler``.
 
-    Each step the TCP goal is ``goal`` minus the block's current offset from the TCP, so a block that slipped or
-    turned in the fingers (or turned with the hand) still arrives. With ``lowest_z`` the goal's z is chosen so
-    that the block's lowest corner ends at ``lowest_z`` (for a tilted block); ``max_tcp_y`` caps how far in the
-    TCP goes. Ends when the block is there, or stops getting closer with the target near its goal.
+    With ``lowest_z`` the goal's z is chosen so that the block's lowest corner ends at ``lowest_z`` (for a tilted
+    block); ``max_tcp_y`` caps how far in the TCP goes.
     """
-    euler = np.asarray(euler, dtype=float)
-    progress = _Progress()
-    for _ in range(max_steps):
+    def block_goal():
         pos, _ = landmarks.block_pose(env, color)
-        tcp = tcp_position(env)
-        block_goal = np.array(goal, dtype=float)
+        target = np.array(goal, dtype=float)
         if lowest_z is not None:
-            block_goal[2] = lowest_z + pos[2] - block_lowest_z(env, color)
-        tcp_goal = block_goal - (pos - tcp)
-        if max_tcp_y is not None and tcp_goal[1] > max_tcp_y:
-            block_goal[1] -= tcp_goal[1] - max_tcp_y
-            tcp_goal[1] = max_tcp_y
-        error = float(np.linalg.norm(block_goal - pos))
-        turned = np.max(np.abs(wrap_angle(euler - env.robot.tcp_pose()[1]))) < 0.05
-        if error < tolerance and turned:
-            return
-        if _target_near(env, tcp_goal, euler) and progress.stalls(error):
-            return
-        action = servo_action(env, tcp_goal, euler, gripper)
-        action[:3] *= speed
-        yield action
+            target[2] = lowest_z + pos[2] - block_lowest_z(env, color)
+        if max_tcp_y is not None:  # the TCP sits (pos - tcp) behind the block's centre
+            target[1] = min(target[1], max_tcp_y + pos[1] - env.robot.tcp_pose()[0][1])
+        return target
+
+    yield from carry_block(env, color, block_goal, euler, gripper, tolerance=tolerance, max_steps=max_steps,
+                           speed=speed, patience=PATIENCE)
 
 
 def lower_block_until(env, color: str, lowest_z: float, step: float = 0.003, max_steps: int = 30):
@@ -352,9 +279,12 @@ def lift_block_slider(env, color: str):
             continue
         # Out of the compartment low (the oracle needs > 3 cm, so it fires only once the block is outside).
         start, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
-        yield from reach(env, start + [0.0, 0.0, LIFT_IN_CABINET], euler, CLOSE, speed=0.5)
-        yield from reach(env, [start[0], OUT_Y, start[2] + LIFT_IN_CABINET], euler, CLOSE, speed=0.6)
-        yield from reach(env, [start[0], OUT_Y, start[2] + LIFT_HEIGHT + 0.01], euler, CLOSE, speed=0.6)
+        yield from track(env, start + [0.0, 0.0, LIFT_IN_CABINET], euler, CLOSE, tolerance=0.005, speed=0.5,
+                         patience=PATIENCE)
+        yield from track(env, [start[0], OUT_Y, start[2] + LIFT_IN_CABINET], euler, CLOSE, tolerance=0.005,
+                         speed=0.6, patience=PATIENCE)
+        yield from track(env, [start[0], OUT_Y, start[2] + LIFT_HEIGHT + 0.01], euler, CLOSE, tolerance=0.005,
+                         speed=0.6, patience=PATIENCE)
         if holds(env, color):
             return
         yield from hold_pose(env, 6, OPEN)  # dropped on the way: open and start again from where it lies
@@ -365,18 +295,19 @@ def _grasp_in_cabinet(env, color: str):
     pos, euler = landmarks.block_pose(env, color)
     tcp, orn = env.robot.tcp_pose()
     if tcp[1] > TRAVEL_Y + 0.01 and abs(tcp[0] - pos[0]) > 0.03:  # e.g. at the door's handle: back off first
-        yield from reach(env, [tcp[0], TRAVEL_Y, max(tcp[2], VIA_Z)], orn, OPEN, tolerance=0.02)
+        yield from track(env, [tcp[0], TRAVEL_Y, max(tcp[2], VIA_Z)], orn, OPEN, tolerance=0.02, patience=PATIENCE)
     azimuth = grasp_azimuth(euler[2], landmarks.block_size(env, color))
     grip_euler, approach = tilted_euler(azimuth), approach_axis(azimuth)
     # In front of the compartment, half tilted (the hand clears the roof's front edge), tilting fully on the way
     # to the pre-grasp point on the approach axis, then along the axis onto the block's front half.
-    yield from reach(env, [pos[0], VIA_Y, VIA_Z], tilted_euler(azimuth, SLIDER_TILT * VIA_TILT), OPEN,
-                     tolerance=0.02, synced=True)
+    yield from track(env, [pos[0], VIA_Y, VIA_Z], tilted_euler(azimuth, SLIDER_TILT * VIA_TILT), OPEN,
+                     tolerance=0.02, patience=PATIENCE, synced=True)
     offset = grasp_offset(env, color, azimuth)
     pos, _ = landmarks.block_pose(env, color)
-    yield from reach(env, pos + offset - PREGRASP * approach, grip_euler, OPEN, tolerance=0.006, synced=True)
+    yield from track(env, pos + offset - PREGRASP * approach, grip_euler, OPEN, tolerance=0.006, patience=PATIENCE,
+                     synced=True)
     pos, _ = landmarks.block_pose(env, color)
-    yield from reach(env, pos + offset, grip_euler, OPEN, tolerance=0.004, speed=0.6)
+    yield from track(env, pos + offset, grip_euler, OPEN, tolerance=0.004, speed=0.6, patience=PATIENCE)
     yield from hold_pose(env, CLOSE_STEPS, CLOSE)
 
 
@@ -398,7 +329,7 @@ def place_in_slider(env):
         yield from move_block_to(env, color, [pos[0], min(pos[1], TRAVEL_Y), z], carry, tolerance=0.01)
         yield from move_block_to(env, color, [x, TRAVEL_Y, z], carry, tolerance=0.01)
     yield from move_block_to(env, color, [x, STAGE_Y, z], carry, tolerance=0.01)
-    yield from reach(env, env.robot.target_pos, euler, CLOSE, tolerance=0.01, max_steps=40)
+    yield from track(env, env.robot.target_pos, euler, CLOSE, tolerance=0.01, max_steps=40, patience=PATIENCE)
     # 2. to the compartment's mouth, low; straight in over the floor, with the whole hand kept in front of the
     #    compartment (the block, ahead of the TCP, is then well inside); a guarded descent to just above the floor;
     #    let go.
@@ -409,8 +340,9 @@ def place_in_slider(env):
     yield from lower_block_until(env, color, PLANK_TOP + PLACE_CLEARANCE)
     yield from hold_pose(env, OPEN_STEPS, OPEN)
     # 3. back out along the approach axis, then out of the cabinet (the oracle has usually fired by now)
-    yield from reach(env, env.robot.target_pos - 0.06 * approach_axis(euler[2], tilt), euler, OPEN, tolerance=0.01)
-    yield from reach(env, [x, VIA_Y, VIA_Z], euler, OPEN, tolerance=0.02)
+    yield from track(env, env.robot.target_pos - 0.06 * approach_axis(euler[2], tilt), euler, OPEN, tolerance=0.01,
+                     patience=PATIENCE)
+    yield from track(env, [x, VIA_Y, VIA_Z], euler, OPEN, tolerance=0.02, patience=PATIENCE)
 
 
 def _lift(color: str):

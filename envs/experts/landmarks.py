@@ -15,6 +15,11 @@ def block_pose(env, color: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pos), np.array(env.p.getEulerFromQuaternion(orn))
 
 
+def block_velocity(env, color: str) -> np.ndarray:
+    """Linear velocity of a block's centre (m/s)."""
+    return np.array(env.p.getBaseVelocity(env.table.blocks[f"block_{color}"])[0])
+
+
 def block_size(env, color: str) -> np.ndarray:
     from envs.scene_configs import BLOCK_SIZES
 

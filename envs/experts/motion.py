@@ -4,62 +4,168 @@ A skill is a generator that reads privileged state from the env each step and yi
 goal is reached. Everything goes through the env's own relative-action interface (the target pose moves by at
 most 0.02 m and 0.05 rad a step): no teleporting, no state writes. Because each step re-reads the state, a
 perturbed expert corrects itself, which is what the demonstration recorder's noise injection relies on.
+
+The one closed-loop move is ``track``: it servos the commanded target toward a goal (fixed, or re-read every step)
+and ends on the *real* TCP, never on the commanded target (with noise injected into the actions the target never
+sits exactly on the goal, and near the edge of the reach, or with a 1 kg block in the fingers, the IK leaves the
+TCP up to a few cm off it). The skill families differ in how they want it to deal with that offset and with a
+goal it cannot reach, so those are explicit parameters (``max_bias``, ``patience``) at their call sites.
 """
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
-from envs.robot import MAX_REL_ORN, MAX_REL_POS, wrap_angle
+from envs.experts import landmarks
+from envs.robot import BASE_POSITION, MAX_REL_ORN, MAX_REL_POS, WORKSPACE_HIGH, WORKSPACE_LOW, wrap_angle
+from envs.scene import CABINET_TOP, CABINET_Y, TABLE_TOP
 
 OPEN, CLOSE = 1.0, -1.0
 DOWN_ROLL, DOWN_PITCH = np.pi, 0.0  # TCP pointing straight down (CALVIN's home orientation is close to it)
 HOME_YAW = 1.5  # CALVIN's home TCP yaw; grasp yaws are chosen near it to keep joint 7 in range
+J7_LIMIT = 2.65  # keep wrist joint 7 (limits +-2.8973) this far inside, with the IK's slack
+SAFE_HEIGHT = TABLE_TOP + 0.08  # TCP z (0.52) from which the hand clears the table top, the drawer and the blocks
+OPEN_WIDTH = 0.075  # finger gap (m) of a hand that has let go (fully open: 0.08)
+
+# ``track``'s test that the commanded target has caught up with the command and the TCP has come to rest there
+SETTLED_POS, SETTLED_ORN, STILL = 2e-3, 0.02, 1e-3  # m, rad, m a step
+BIAS_GAIN = 0.8  # fraction of the settled error added to the integral term each settled step
+MIN_GAIN = 5e-4  # m: what counts as getting closer, for ``patience``
 
 Actions = Iterator[np.ndarray]
 
 
-def servo_action(env, position, euler, gripper: float) -> np.ndarray:
-    """The relative action that moves the target pose toward (position, euler) as fast as allowed."""
+# --- reading the robot -----------------------------------------------------------------------------------------
+def tcp_position(env) -> np.ndarray:
+    return env.robot.tcp_pose()[0]
+
+
+def gripper_width(env) -> float:
+    """The gap between the fingers (m; 0.08 fully open)."""
+    robot = env.robot
+    return float(sum(s[0] for s in env.p.getJointStates(robot.uid, robot.finger_joints)))
+
+
+# --- single actions ----------------------------------------------------------------------------------------------
+def servo_action(env, position, euler, gripper: float, speed: float = 1.0) -> np.ndarray:
+    """The relative action that moves the target pose toward (position, euler) as fast as allowed (the translation
+    scaled by ``speed``)."""
     robot = env.robot
     delta_pos = (np.asarray(position) - robot.target_pos) / MAX_REL_POS
     delta_orn = wrap_angle(np.asarray(euler) - robot.target_orn) / MAX_REL_ORN
     # Scale the translation as a vector so that the path stays straight.
     scale = max(1.0, float(np.max(np.abs(delta_pos))))
-    action = np.concatenate([delta_pos / scale, np.clip(delta_orn, -1, 1), [gripper]])
+    action = np.concatenate([speed * delta_pos / scale, np.clip(delta_orn, -1, 1), [gripper]])
     return action.astype(np.float32)
 
 
-def tcp_position(env) -> np.ndarray:
-    return env.robot.tcp_pose()[0]
+def synced_action(env, position, euler, gripper: float, speed: float = 1.0) -> np.ndarray:
+    """Relative action toward (position, euler) with translation and rotation advancing by the same fraction (the
+    hand swings round while it travels; ``servo_action`` turns each axis at its own pace and may finish a large
+    turn on the spot)."""
+    dpos = (np.asarray(position) - env.robot.target_pos) / MAX_REL_POS
+    dorn = wrap_angle(np.asarray(euler) - env.robot.target_orn) / MAX_REL_ORN
+    n = max(1.0, float(np.max(np.abs(dpos))) / speed, float(np.max(np.abs(dorn))))
+    return np.concatenate([dpos / n, dorn / n, [gripper]]).astype(np.float32)
 
 
-def move_to(env, position, euler=None, gripper: float = OPEN, tolerance: float = 0.004,
-            max_steps: int = 80, speed: float = 1.0) -> Actions:
-    """Servo the target to a pose, then wait until the real TCP is within ``tolerance`` of it."""
-    euler = env.robot.target_orn if euler is None else np.asarray(euler)
-    position = np.asarray(position, dtype=float)
+# --- closed-loop moves -------------------------------------------------------------------------------------------
+class Progress:
+    """Whether an error is still shrinking: False until it has not dropped by ``min_gain`` below its best for
+    ``patience`` checks in a row."""
+
+    def __init__(self, patience: int, min_gain: float = MIN_GAIN):
+        self.best, self.stalled, self.patience, self.min_gain = np.inf, 0, patience, min_gain
+
+    def stalls(self, error: float) -> bool:
+        if error < self.best - self.min_gain:
+            self.best, self.stalled = error, 0
+        else:
+            self.stalled += 1
+        return self.stalled >= self.patience
+
+
+def target_settled(env, position, euler, last_tcp) -> bool:
+    """The commanded target is at (position, euler) and the real TCP no longer moves (it is there, or as close as
+    the IK, a load or an obstacle lets it get)."""
+    robot = env.robot
+    return bool(np.linalg.norm(np.asarray(position) - robot.target_pos) < SETTLED_POS
+                and np.all(np.abs(wrap_angle(np.asarray(euler) - robot.target_orn)) < SETTLED_ORN)
+                and np.linalg.norm(tcp_position(env) - last_tcp) < STILL)
+
+
+def track(env, goal, euler=None, gripper: float = OPEN, *, tolerance: float = 0.004, orn_tolerance: float = 0.05,
+          max_steps: int = 80, speed: float = 1.0, max_bias: float = 0.0, patience: int | None = None,
+          synced: bool = False, clip_to_workspace: bool = False) -> Actions:
+    """Servo the TCP to ``goal`` (a position, or a callable re-evaluated every step: a moving or perturbed goal)
+    at orientation ``euler`` (default: the commanded one at the start). Ends when the *real* TCP is within
+    ``tolerance`` of the goal and its orientation within ``orn_tolerance`` of ``euler``, or after ``max_steps``.
+
+    - ``speed`` scales the translation (action units).
+    - ``max_bias`` > 0: integral term. Each step the target has settled short of the goal, the commanded target is
+      shifted by ``BIAS_GAIN`` of the remaining error (at most ``max_bias`` per axis), so that the real TCP gets
+      there despite the IK's steady offset near the edge of the reach or a held block's sag.
+    - ``patience``: end early once the TCP, with the target settled, has not got closer for ``patience`` settled
+      steps (the goal is out of reach or blocked, or the integral term is used up); None: never.
+    - ``synced``: translation and rotation advance together (``synced_action``).
+    - ``clip_to_workspace``: clip the goal itself into the env's workspace box (the commanded target always is:
+      the env clips it anyway), so that an outside goal is reached where the box lets it be.
+    """
+    target = goal if callable(goal) else (lambda fixed=np.asarray(goal, dtype=float): fixed)
+    euler = env.robot.target_orn.copy() if euler is None else np.asarray(euler, dtype=float)
+    bias = np.zeros(3)
+    progress = Progress(patience) if patience else None
+    last_tcp = tcp_position(env)
     for _ in range(max_steps):
-        target_done = np.linalg.norm(position - env.robot.target_pos) < 1e-4 and np.all(
-            np.abs(wrap_angle(euler - env.robot.target_orn)) < 1e-3
-        )
-        if target_done and np.linalg.norm(tcp_position(env) - position) < tolerance:
+        position = np.asarray(target(), dtype=float)
+        if clip_to_workspace:
+            position = np.clip(position, WORKSPACE_LOW, WORKSPACE_HIGH)
+        tcp, orn = env.robot.tcp_pose()
+        error = position - tcp
+        distance = float(np.linalg.norm(error))
+        if distance < tolerance and np.all(np.abs(wrap_angle(euler - orn)) < orn_tolerance):
             return
-        action = servo_action(env, position, euler, gripper)
-        action[:3] *= speed
-        yield action
+        command = np.clip(position + bias, WORKSPACE_LOW, WORKSPACE_HIGH)
+        if target_settled(env, command, euler, last_tcp):
+            if progress is not None and progress.stalls(distance):
+                return
+            if max_bias > 0:
+                bias = np.clip(bias + BIAS_GAIN * error, -max_bias, max_bias)
+                command = np.clip(position + bias, WORKSPACE_LOW, WORKSPACE_HIGH)
+        last_tcp = tcp
+        yield (synced_action if synced else servo_action)(env, command, euler, gripper, speed)
 
 
-def move_by(env, offset, gripper: float, **kwargs) -> Actions:
-    yield from move_to(env, env.robot.target_pos + np.asarray(offset), gripper=gripper, **kwargs)
+def carry_block(env, color: str, block_goal, euler=None, gripper: float = CLOSE, **kwargs) -> Actions:
+    """``track`` for the centre of the HELD block: each step the TCP goal is ``block_goal`` (a position or a callable)
+    minus the block's current offset from the TCP, so that a block that slipped or turned in the fingers (or turns
+    with the hand) still arrives; ``tolerance`` then applies to the block. ``kwargs``: ``track``'s."""
+    goal = block_goal if callable(block_goal) else (lambda fixed=np.asarray(block_goal, dtype=float): fixed)
+
+    def tcp_goal():
+        return np.asarray(goal(), dtype=float) - (landmarks.block_pose(env, color)[0] - tcp_position(env))
+
+    yield from track(env, tcp_goal, euler, gripper, **kwargs)
 
 
-def hold(env, steps: int, gripper: float) -> Actions:
-    """Keep the target pose for a number of steps (e.g. while the fingers close)."""
+def hold(env, steps: int, gripper: float, until: Callable[[], bool] | None = None) -> Actions:
+    """Keep the target pose where it is (zero motion) for ``steps`` steps, or until ``until()``: e.g. while the
+    fingers close."""
     for _ in range(steps):
+        if until is not None and until():
+            return
         yield servo_action(env, env.robot.target_pos, env.robot.target_orn, gripper)
+
+
+def hold_pose(env, steps: int, gripper: float, position=None, euler=None) -> Actions:
+    """Hold a fixed pose (by default the commanded one at the start) while the fingers move: unlike ``hold``, it
+    pulls the target back when injected noise pushes it away, instead of keeping the perturbed target."""
+    position = env.robot.target_pos.copy() if position is None else np.asarray(position, float)
+    euler = env.robot.target_orn.copy() if euler is None else np.asarray(euler, float)
+    for _ in range(steps):
+        yield servo_action(env, position, euler, gripper)
 
 
 def close_gripper(env, steps: int = 12) -> Actions:
@@ -70,8 +176,73 @@ def open_gripper(env, steps: int = 10) -> Actions:
     yield from hold(env, steps, OPEN)
 
 
+def rise_clear(env, height: float = SAFE_HEIGHT) -> Actions:
+    """Let go and get clear, for a skill that starts with an empty hand: open the fingers if they are closed (and let
+    a block they held come to rest: unstack_block ends with the block still in the hand, 4 cm up), back
+    out of the sliding cabinet toward the robot if the hand is in it, and rise straight up to ``height`` if the TCP
+    is below it (a subtask may have ended with the hand on the drawer's knob below the table top, or low beside a
+    block it just stacked or placed, where a skill that starts by closing would grab it again); then
+    ``unwind_wrist``."""
+    held = landmarks.held_block(env)
+    if env.robot.gripper_action < 0 or gripper_width(env) < OPEN_WIDTH:  # closed, or open but not yet let go
+        yield from hold(env, 10, OPEN, until=lambda: gripper_width(env) > OPEN_WIDTH)
+    if held is not None:  # let a dropped block come to rest before the skill plans around it
+        yield from hold(env, 15, OPEN, until=lambda: np.linalg.norm(landmarks.block_velocity(env, held)) < 0.01)
+    tcp = tcp_position(env)
+    if tcp[1] > CABINET_Y[0] - 0.02 and tcp[2] < CABINET_TOP + 0.05:
+        out = np.array([tcp[0], CABINET_Y[0] - 0.06, tcp[2]])
+        yield from track(env, out, None, OPEN, tolerance=0.02, max_steps=40, patience=3)
+    tcp = tcp_position(env)
+    if tcp[2] < height:
+        up = np.array([tcp[0], tcp[1], height + 0.01])  # ends within 1 cm of it: at ``height`` at least
+        yield from track(env, up, None, OPEN, tolerance=0.01, max_steps=40, max_bias=0.02, patience=3)
+    yield from unwind_wrist(env, OPEN)
+
+
+def unwind_wrist(env, gripper: float) -> Actions:
+    """If wrist joint 7 is wound so far from CALVIN's home that the hand cannot turn to ``HOME_YAW`` the short way
+    round (``servo_action``'s way) without leaving its range, turn it in place halfway back the long way round.
+
+    The articulated and cabinet skills turn the hand to about the home yaw; blocks and pick_place choose their yaws
+    with ``safe_yaw``, but a push can end at a yaw that leaves joint 7 near a limit. Turning the short way from there
+    the IK runs into the limit and the arm flails.
+    """
+    if abs(predicted_j7(env, HOME_YAW, tcp_position(env)[:2])) <= J7_LIMIT:
+        return
+    short = float(wrap_angle(HOME_YAW - env.robot.target_orn[2]))
+    euler = env.robot.target_orn.copy()
+    euler[2] = wrap_angle(euler[2] + (short - np.sign(short) * 2 * np.pi) / 2)
+    yield from track(env, env.robot.target_pos.copy(), euler, gripper, tolerance=0.02, orn_tolerance=0.1,
+                     max_steps=45, patience=3)
+
+
+# --- orientations ------------------------------------------------------------------------------------------------
 def down_euler(yaw: float) -> np.ndarray:
     return np.array([DOWN_ROLL, DOWN_PITCH, yaw])
+
+
+def _azimuth(xy) -> float:
+    return float(np.arctan2(xy[1] - BASE_POSITION[1], xy[0] - BASE_POSITION[0]))
+
+
+def predicted_j7(env, yaw: float, xy) -> float:
+    """Joint 7 once the TCP points down at ``yaw`` over ``xy``, turned from the current pose the short way round
+    (as ``servo_action`` turns it).
+
+    With the hand pointing down, joint 7 turns against the TCP yaw and with the arm's azimuth about its base
+    (measured over the table: j7 ~ azimuth - 0.15 - (yaw - 1.5), within 0.1 rad).
+    """
+    robot = env.robot
+    j7 = env.p.getJointState(robot.uid, robot.arm_joints[6])[0]
+    tcp, euler = robot.tcp_pose()
+    return j7 - float(wrap_angle(yaw - euler[2])) + _azimuth(xy) - _azimuth(tcp)
+
+
+def near_home(yaw: float) -> float:
+    """Of the TCP yaws ``yaw`` and ``yaw + pi`` (the same top-down grasp), the one nearer CALVIN's home yaw, so
+    that wrist joint 7 stays in range."""
+    options = wrap_angle(np.array([yaw, yaw + np.pi]))
+    return float(options[np.argmin(np.abs(wrap_angle(options - HOME_YAW)))])
 
 
 def grasp_yaw(block_yaw: float) -> float:
@@ -80,5 +251,16 @@ def grasp_yaw(block_yaw: float) -> float:
     With the TCP pointing down at yaw psi the fingers close along world (sin psi, -cos psi); a block of yaw theta
     has its y side along (-sin theta, cos theta): they are parallel for psi = theta (mod pi).
     """
-    options = wrap_angle(np.array([block_yaw, block_yaw + np.pi]))
-    return float(options[np.argmin(np.abs(wrap_angle(options - HOME_YAW)))])
+    return near_home(block_yaw)
+
+
+def turn_cost(env, yaw: float) -> float:
+    """How far the commanded TCP yaw has to turn to ``yaw`` (the short way round)."""
+    return abs(float(wrap_angle(yaw - env.robot.target_orn[2])))
+
+
+def safe_yaw(env, options, xy) -> float:
+    """Of equivalent TCP yaws (e.g. ``yaw`` and ``yaw + pi`` for a top-down grasp over ``xy``), the one reached with
+    the least wrist travel that keeps joint 7 in range."""
+    return float(min(options, key=lambda yaw: turn_cost(env, yaw)
+                     + (10.0 if abs(predicted_j7(env, yaw, xy)) > J7_LIMIT else 0.0)))

@@ -5,8 +5,11 @@ Grasps are top-down: the TCP points down (possibly tilted about the closing axis
 the robot, away from the table top over the drawer), the fingers close across a vertical pair of the block's faces
 at most 6 cm apart (the 4 cm y side first). A small planner picks the grasp whose open hand and fingers stay clear
 of the table's own collision boxes and of the other blocks, at the grasp pose and on the way down
-(``plan_grasp``). Targets are re-read from the simulator at every step (``track``), so a perturbed expert keeps
-aiming at where the block really is, and a grasp that failed (the block is not held after lifting) is retried.
+(``plan_grasp``). Targets are re-read from the simulator at every step (``motion.track`` with a callable goal), so
+a perturbed expert keeps aiming at where the block really is, and a grasp that failed (the block is not held after
+lifting) is retried. Moves carry an integral term (``IK_BIAS``) against the IK's offset away from home and a held
+block's sag, and give up after ``PATIENCE`` settled steps without progress. The collision checks use oriented 3-D
+boxes (``Box``), unlike blocks.py's footprints in the table plane.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from envs.experts import landmarks
-from envs.experts.motion import CLOSE, HOME_YAW, OPEN, Actions, down_euler, hold, servo_action, tcp_position
+from envs.experts.motion import (CLOSE, HOME_YAW, OPEN, Actions, carry_block, down_euler, gripper_width, hold,
+                                 rise_clear, safe_yaw, servo_action, tcp_position, track)
 from envs.robot import wrap_angle
 from envs.scene import CABINET_Y, DRAWER_SIZE, TABLE_TOP, contacts
 
@@ -43,52 +47,14 @@ CLEARANCE = 0.003  # obstacles are grown by this much in the collision checks
 TILTS = (0.0, 0.25, 0.45, 0.65)  # radians about the closing axis, hand leaning toward -y
 UNSTACK_LOAD = 5.0  # newtons the top block keeps pressing on the bottom one while it is slid off (half its weight)
 ARM_STIFFNESS = 5e4  # newtons per metre the position-controlled arm presses with per metre of target below the TCP
+IK_BIAS = 0.03  # m per axis the integral term may shift a move's target by (motion.track's max_bias)
+PATIENCE = 10  # settled steps without getting closer before a move gives up (blocked, or the IK's orientation error)
 
 
-# --- primitives (generic; candidates for motion.py) ------------------------------------------------------------
-def track(env, target: Callable[[], np.ndarray], euler, gripper: float, tolerance: float = 0.004,
-          max_steps: int = 80, speed: float = 1.0, compensate: bool = True) -> Actions:
-    """Servo the TCP to a goal re-evaluated every step (a moving or perturbed goal); ends when the real TCP is
-    within ``tolerance`` of it and the target orientation is reached.
-
-    CALVIN's null-space IK leaves the TCP off its target by several millimetres away from home (and a held block
-    sags); with ``compensate`` the commanded target is shifted by the settled error (an integral term).
-    """
-    euler = np.asarray(euler, dtype=float)
-    bias, last_tcp = np.zeros(3), tcp_position(env)
-    for _ in range(max_steps):
-        goal = np.asarray(target(), dtype=float)
-        tcp = tcp_position(env)
-        error = goal - tcp
-        orn_done = bool(np.all(np.abs(wrap_angle(euler - env.robot.target_orn)) < 1e-2))
-        if orn_done and np.linalg.norm(error) < tolerance:
-            return
-        settled = (np.linalg.norm(goal + bias - env.robot.target_pos) < 1e-3
-                   and np.linalg.norm(tcp - last_tcp) < 1e-3)
-        if compensate and settled:
-            bias = np.clip(bias + 0.8 * error, -0.03, 0.03)
-        last_tcp = tcp
-        action = servo_action(env, goal + bias, euler, gripper)
-        action[:3] *= speed
-        yield action
-
-
-def wait_until(env, done: Callable[[], bool], gripper: float, max_steps: int) -> Actions:
-    """Hold the target pose until ``done()`` (or ``max_steps``)."""
-    for _ in range(max_steps):
-        if done():
-            return
-        yield servo_action(env, env.robot.target_pos, env.robot.target_orn, gripper)
-
-
+# --- reading the state -----------------------------------------------------------------------------------------
 def tcp_velocity(env) -> np.ndarray:
     state = env.p.getLinkState(env.robot.uid, env.robot.tcp_link, computeLinkVelocity=True)
     return np.array(state[6])
-
-
-def gripper_width(env) -> float:
-    robot = env.robot
-    return float(sum(s[0] for s in env.p.getJointStates(robot.uid, robot.finger_joints)))
 
 
 def block_contacts(env, color: str) -> set[int]:
@@ -213,12 +179,6 @@ class GraspPlan:
         return pre + [0.0, 0.0, max(0.0, SAFE_Z - pre[2])]
 
 
-def _near_home(yaw: float) -> float:
-    """Of yaw and yaw + pi (the same grasp), the one nearer CALVIN's home yaw (joint 7 stays in range)."""
-    options = wrap_angle(np.array([yaw, yaw + np.pi]))
-    return float(options[np.argmin(np.abs(wrap_angle(options - HOME_YAW)))])
-
-
 def grasp_candidates(env, color: str) -> list[tuple[float, GraspPlan]]:
     """(cost, plan) for every closing axis, slide along the block and tilt; cheapest first."""
     box = block_box(env, color)
@@ -231,7 +191,8 @@ def grasp_candidates(env, color: str) -> list[tuple[float, GraspPlan]]:
         closing = box.rot[:, axis].copy()
         closing[2] = 0.0
         closing /= np.linalg.norm(closing)
-        yaw = _near_home(np.arctan2(closing[0], -closing[1]))
+        yaw = np.arctan2(closing[0], -closing[1])
+        yaw = safe_yaw(env, wrap_angle(np.array([yaw, yaw + np.pi])), box.center)
         along = 3 - axis - vertical  # the other horizontal block axis: the fingers may sit anywhere along it
         slack = max(0.0, box.half[along] - 0.012)
         for tilt in TILTS:
@@ -278,14 +239,18 @@ def plan_grasp(env, color: str) -> GraspPlan:
 def grasp(env, color: str) -> Actions:
     """Come down over a block with the fingers open, along the TCP's approach axis, and close them on it."""
     plan = plan_grasp(env, color)
-    yield from track(env, lambda: plan.above(env), plan.euler(), OPEN, tolerance=0.01, max_steps=60)
+    yield from track(env, lambda: plan.above(env), plan.euler(), OPEN, tolerance=0.01, max_steps=60, max_bias=IK_BIAS,
+                     patience=PATIENCE)
     plan = plan_grasp(env, color)  # re-plan from above: the block may have been nudged
-    yield from track(env, lambda: plan.above(env), plan.euler(), OPEN, tolerance=0.008, max_steps=30)
-    yield from track(env, lambda: plan.pregrasp(env), plan.euler(), OPEN, tolerance=0.006, max_steps=30)
-    yield from track(env, lambda: plan.point(env), plan.euler(), OPEN, tolerance=0.004, max_steps=50, speed=0.7)
+    yield from track(env, lambda: plan.above(env), plan.euler(), OPEN, tolerance=0.008, max_steps=30,
+                     max_bias=IK_BIAS, patience=PATIENCE)
+    yield from track(env, lambda: plan.pregrasp(env), plan.euler(), OPEN, tolerance=0.006, max_steps=30,
+                     max_bias=IK_BIAS, patience=PATIENCE)
+    yield from track(env, lambda: plan.point(env), plan.euler(), OPEN, tolerance=0.004, max_steps=50, speed=0.7,
+                     max_bias=IK_BIAS, patience=PATIENCE)
     # Let the arm settle first: fingers closing on a block while the arm still sinks press it down hard.
-    yield from wait_until(env, lambda: np.linalg.norm(tcp_velocity(env)) < 0.01, OPEN, max_steps=4)
-    yield from wait_until(env, lambda: gripper_width(env) < plan.width + 0.002, CLOSE, max_steps=15)
+    yield from hold(env, 4, OPEN, until=lambda: np.linalg.norm(tcp_velocity(env)) < 0.01)
+    yield from hold(env, 15, CLOSE, until=lambda: gripper_width(env) < plan.width + 0.002)
     yield from hold(env, 3, CLOSE)
 
 
@@ -308,24 +273,14 @@ def pick(env, color: str, lift: float = LIFT) -> Actions:
         out = _slab_overlap(env, color)
         if out > 0:
             goal = start + [0.0, -out, 0.01]
-            yield from track(env, lambda: goal, euler, CLOSE, tolerance=0.006, max_steps=20, speed=0.5)
+            yield from track(env, goal, euler, CLOSE, tolerance=0.006, max_steps=20, speed=0.5, max_bias=IK_BIAS,
+                             patience=PATIENCE)
         top = env.robot.target_pos[:2].copy()
-        yield from track(env, lambda: np.r_[top, start[2] + lift], euler, CLOSE, tolerance=0.01, max_steps=30,
-                         speed=0.6)
+        yield from track(env, np.r_[top, start[2] + lift], euler, CLOSE, tolerance=0.01, max_steps=30, speed=0.6,
+                         max_bias=IK_BIAS, patience=PATIENCE)
         if is_held(env, color):
             return
         yield from hold(env, 6, OPEN)  # missed: open and try again from above
-
-
-def rise_clear(env) -> Actions:
-    """Start of a skill with an empty hand: open the gripper if it was left closed or touching something (the
-    drawer knob after open_drawer), and when the TCP is below the table top's level (in the drawer, at the knob)
-    rise straight up first, so that nothing is dragged along on the way to the next block."""
-    if env.robot.gripper_action < 0 or contacts(env.p, env.robot.uid):
-        yield from wait_until(env, lambda: gripper_width(env) > 0.075, OPEN, max_steps=12)
-    if tcp_position(env)[2] < SAFE_Z - 0.02:
-        up = np.r_[env.robot.target_pos[:2], SAFE_Z]
-        yield from track(env, lambda: up, env.robot.target_orn.copy(), OPEN, tolerance=0.02, max_steps=20)
 
 
 def lift_block(color: str, surface: str):
@@ -346,15 +301,15 @@ def held_offset(env, color: str) -> np.ndarray:
 def carry(env, color: str, block_goal: Callable[[], np.ndarray], euler, tolerance: float = 0.006,
           max_steps: int = 80, speed: float = 1.0) -> Actions:
     """Move the held block's centre to ``block_goal()`` (re-read every step), keeping the grip closed."""
-    yield from track(env, lambda: block_goal() - held_offset(env, color), euler, CLOSE, tolerance=tolerance,
-                     max_steps=max_steps, speed=speed)
+    yield from carry_block(env, color, block_goal, euler, CLOSE, tolerance=tolerance, max_steps=max_steps,
+                           speed=speed, max_bias=IK_BIAS, patience=PATIENCE)
 
 
 def release(env, color: str, retreat: float = APPROACH) -> Actions:
     """Open the fingers until they let go of the block, then move straight up."""
-    yield from wait_until(env, lambda: gripper_width(env) > 0.075, OPEN, max_steps=15)
+    yield from hold(env, 15, OPEN, until=lambda: gripper_width(env) > 0.075)
     top = env.robot.target_pos + [0, 0, retreat]
-    yield from track(env, lambda: top, env.robot.target_orn, OPEN, tolerance=0.01, max_steps=30)
+    yield from track(env, top, None, OPEN, tolerance=0.01, max_steps=30, max_bias=IK_BIAS, patience=PATIENCE)
 
 
 def _carry_euler(env, color: str, turn: float = 0.0) -> np.ndarray:

@@ -5,23 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from envs.experts import articulated, blocks, cabinet, pick_place
-from envs.experts.motion import OPEN, move_by, open_gripper, servo_action
+from envs.experts.motion import rise_clear, servo_action
 
 SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
 NEEDS_HELD_BLOCK = frozenset({"place_in_slider", "place_in_drawer", "stack_block"})
-RETREAT = 0.05  # metres up after letting go
-
-
-def let_go(env):
-    """CALVIN ends a subtask the moment its oracle fires, often with the fingers still closed on a handle or a
-    block; the next skill first lets go and backs off, unless it needs the held block."""
-    yield from open_gripper(env)
-    yield from move_by(env, (0, 0, RETREAT), OPEN)
 
 
 def with_prelude(env, task: str):
-    if env.robot.gripper_action < 0 and task not in NEEDS_HELD_BLOCK:
-        yield from let_go(env)
+    """CALVIN ends a subtask the moment its oracle fires: often with the fingers still closed on a handle or a block,
+    the hand below the table top at the drawer's knob, or open and low beside a block it has just stacked or placed.
+    Unless the task needs the held block, the skill is preceded by ``motion.rise_clear``: open the fingers if they
+    are closed, back out of the sliding cabinet, rise to ``motion.SAFE_HEIGHT``."""
+    if task not in NEEDS_HELD_BLOCK:
+        yield from rise_clear(env)
     yield from SKILLS[task](env)
 
 
