@@ -27,6 +27,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
+	$(PY) benchmarks/update_cost.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
