@@ -2,7 +2,9 @@
 
 Per scene: an evaluation chain that starts with lift_X_slider and continues with place_in_slider (the block goes
 back in), and a place_in_slider of a block grasped from above on the table into a compartment that already holds
-a block. Scene D adds a lift of a block turned the most CALVIN's start states turn one (pi/2 + pi/8).
+a block. Scene D adds a lift of a block turned the most CALVIN's start states turn one (pi/2 + pi/8), and lifts
+past a half-open door (as move_slider_X leaves it: its oracle fires after 15 of the 28 cm), which the skill first
+slides out of the hand's way.
 """
 
 from __future__ import annotations
@@ -108,3 +110,20 @@ def test_lift_turned_block(make_env):
     ok, steps = run_expert(env, expert)
     assert ok and steps <= 150, steps
     assert_lifted(env, "pink")
+
+
+@pytest.mark.parametrize("side, slider", [("slider_right", 0.16), ("slider_right", 0.216), ("slider_left", 0.12)])
+def test_lift_past_half_open_door(make_env, side, slider):
+    """Scene D, the small blue block in the compartment the door half covers (evaluation chains D42, D204, D103)."""
+    env = make_env("D")
+    expert = ScriptedExpert(env)
+    cfg = env.cfg
+    poses = {"red": (0.05, -0.12, BLOCK_Z, 0, 0, np.pi / 2), "pink": (0.25, -0.12, BLOCK_Z, 0, 0, np.pi / 2),
+             "blue": (cfg.compartment_center(side), SLOT_Y, SLIDER_BLOCK_Z, 0, 0, np.pi / 2 + 0.3)}
+    set_scene(env, poses, slider=slider)
+    assert cabinet.door_target(env, "blue") is not None, "the door is in the hand's way"
+    env.start_task("lift_blue_block_slider")
+    ok, steps = run_expert(env, expert)
+    assert ok and steps <= 200, steps
+    assert_lifted(env, "blue")
+    assert cabinet.door_target(env, "blue") is None  # the door was slid clear

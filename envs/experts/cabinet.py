@@ -16,6 +16,9 @@ is 20 cm long along the closing axis, which leaves 2.5 cm each side in a compart
   raise it. The oracle (> 3 cm) fires only outside, so the episode ends with the block held flat by the tilted hand
   in front of the cabinet, not inside it, for whatever skill comes next (place_in_slider, place_in_drawer,
   stack_block).
+  A door left half open (move_slider_X's oracle fires after 15 of its 28 cm) may cover part of the block's
+  compartment: the hand, level with the door at the grasp, would catch its edge. The skill then first slides the
+  door away from the block until it clears the hand (``door_target``, ``slide_door``: move_slider's handle push).
 - ``place_in_slider``: the held block (held tilted, as lift_*_slider leaves it, or from above, as a table or drawer
   lift leaves it; then it turns with the hand) is carried in front of the open compartment, the hand tilts there,
   the block is servoed on its own pose (slip in the fingers is corrected) in over the floor, lowered until its
@@ -32,10 +35,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.experts import landmarks
+from envs.experts import articulated, landmarks
 from envs.experts.motion import CLOSE, OPEN, carry_block, hold_pose, servo_action, track
 from envs.robot import wrap_angle
-from envs.scene import CABINET_Y, PLANK_TOP, TABLE_TOP, slide_handle_center
+from envs.scene import CABINET_Y, PLANK_TOP, SLIDE_HANDLE_SIZE, TABLE_TOP, slide_handle_center
 
 SLIDER_TILT = np.radians(55)  # approach this far from vertical (see the module doc)
 FRONT_AZIMUTH = np.pi / 2  # approach straight in from the robot's side, toward +y
@@ -65,6 +68,9 @@ DOOR_HALF_WIDTH = 0.13
 HAND_HALF_LENGTH = 0.105  # the hand along the closing axis, from the TCP
 FINGER = 0.012  # finger thickness along the closing axis
 BLOCK_GAP = 0.01  # free space kept between a placed block's fingers and a neighbour or a wall
+DOOR_CLEARANCE = 0.01  # the door's edge kept this far beside the grasping hand (along x)
+DOOR_EXTRA = 0.02  # a door in the way is slid this much further than the hand needs
+DOOR_STOP = 0.004  # ... but no closer than this to the ends of its travel
 
 
 # --- where things are ---------------------------------------------------------------------------------------------
@@ -99,6 +105,68 @@ def door_x_range(env) -> tuple[float, float]:
     lo = landmarks.table_link_point(env, "slide_link", (dx - DOOR_HALF_WIDTH, 0.0, 0.0))[0]
     hi = landmarks.table_link_point(env, "slide_link", (dx + DOOR_HALF_WIDTH, 0.0, 0.0))[0]
     return min(lo, hi), max(lo, hi)
+
+
+def block_side(env, color: str) -> str:
+    """The compartment whose x range holds the block (the one beside the divider it is on)."""
+    left, right = env.cfg.compartment_center("slider_left"), env.cfg.compartment_center("slider_right")
+    return "slider_left" if landmarks.block_pose(env, color)[0][0] < (left + right) / 2 else "slider_right"
+
+
+def door_target(env, color: str) -> float | None:
+    """Slide joint q at which the door leaves room for the tilted grasp of ``color``, or None if it already does.
+
+    The tilted hand reaches the block through the door's plane (y 0.015-0.025, its top at z 0.555): at the grasp
+    the hand, 2 x HAND_HALF_LENGTH along the closing axis, is level with the door. Left by move_slider_X half way
+    (CALVIN's oracle fires after 15 cm of the 28 cm travel), the door covers part of the compartment the block is
+    in and the hand catches its edge: it is pushed sideways, the closing fingers shove the block against the back
+    wall, out of reach. The door is then slid away from the block (toward -x, q up, for the right compartment;
+    toward +x for the left one) far enough to clear the hand, by DOOR_EXTRA more, within its travel.
+    """
+    pos, euler = landmarks.block_pose(env, color)
+    if not CABINET_Y[0] < pos[1] < CABINET_Y[1]:
+        return None  # not in a compartment: the door is not in the way
+    azimuth = grasp_azimuth(euler[2], landmarks.block_size(env, color))
+    x = pos[0] + grasp_offset(env, color, azimuth)[0]
+    half = HAND_HALF_LENGTH * abs(np.sin(azimuth)) + HAND_HALF_THICK * abs(np.cos(azimuth)) + DOOR_CLEARANCE
+    q = env.table.articulation()["base__slide"]
+    lo, hi = door_x_range(env)  # the door moves toward -x as q grows
+    if block_side(env, color) == "slider_right":
+        if hi <= x - half:
+            return None
+        target = q + hi - (x - half) + DOOR_EXTRA
+    else:
+        if lo >= x + half:
+            return None
+        target = q - ((x + half) - lo) - DOOR_EXTRA
+    target = float(np.clip(target, DOOR_STOP, env.cfg.slide_max - DOOR_STOP))
+    return target if abs(target - q) > DOOR_STOP else None
+
+
+def slide_door(env, target_q: float):
+    """Slide the door to ``target_q``: ``articulated``'s move_slider push of the handle's trailing side, to a given
+    q instead of 19 cm on."""
+    sign = 1 if target_q > env.table.articulation()["base__slide"] else -1  # +1: toward -x
+    euler = articulated.tilted_euler(articulated.PUSH_YAW, articulated.SLIDER_TILT)
+    done = lambda: sign * (env.table.articulation()["base__slide"] - target_q) >= 0
+    front_edge, _ = articulated.fingertip_edges(articulated.SLIDER_TILT)
+
+    def contact():
+        handle = landmarks.slide_handle(env)
+        side = SLIDE_HANDLE_SIZE[0] / 2 + articulated.FINGER_HALF_THICK + 0.003
+        y = handle[1] + SLIDE_HANDLE_SIZE[1] / 2 - 0.003 - front_edge[1]
+        return np.array([handle[0] + sign * side, y,
+                         handle[2] - SLIDE_HANDLE_SIZE[2] / 2 + 0.01 + articulated.FINGER_TIP])
+
+    yield from articulated._clear(env, euler, CLOSE)
+    for _ in range(articulated.ATTEMPTS):
+        yield from articulated._approach(env, contact() + [sign * 0.01, 0, 0], euler, CLOSE, travel_z=0.62,
+                                         tolerance=0.008)
+        if (yield from articulated.push(env, contact, np.array([-sign, 0.0, 0.0]), done, euler, lead=0.03,
+                                        speed=0.7, max_steps=150)):
+            break
+        yield from articulated._retreat(env, (sign * 0.03, -0.03, 0.0), euler)
+    yield from articulated._retreat(env, (sign * 0.02, -0.05, 0.0), euler)
 
 
 def hand_out_y(tilt: float) -> float:
@@ -272,6 +340,9 @@ def holds(env, color: str) -> bool:
 
 
 def lift_block_slider(env, color: str):
+    target_q = door_target(env, color)
+    if target_q is not None:  # a half-open door would catch the hand: slide it out of the way first
+        yield from slide_door(env, target_q)
     for _ in range(GRASP_ATTEMPTS):
         yield from _grasp_in_cabinet(env, color)
         if not holds(env, color):  # missed: open and back off along the approach, then try again
