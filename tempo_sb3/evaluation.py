@@ -203,7 +203,6 @@ def load_model(path):
     model (``model.save``, a .zip), with a clear error for a missing or foreign file."""
     from pathlib import Path
 
-    import torch as th
     from stable_baselines3.common.save_util import load_from_zip_file
 
     from tempo_sb3.policies import VLAPolicy
@@ -220,8 +219,6 @@ def load_model(path):
         return VLAPolicy.load(str(path), device="cpu")
     except Exception as error:  # a truncated file, another class's checkpoint
         raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error
-    finally:
-        th.set_num_threads(1)  # inference at batch 1: one thread per process (design.md §4)
 
 
 def model_env_settings(path) -> dict:
@@ -239,6 +236,9 @@ class ModelPolicy:
     """A saved VLAPolicy under the protocol: one chunk per call, reseeded per chain (for ``deterministic=False``)."""
 
     def __init__(self, path, env, seed: int = 0, deterministic: bool = True):
+        import torch as th
+
+        th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (design.md §4)
         self.policy = load_model(path)
         ours, theirs = env.observation_space.spaces, self.policy.observation_space.spaces
         # an RL model trained on images saw them channel-first (SB3's VecTransposeImage): transpose for it

@@ -39,9 +39,6 @@ EXPECTED_TASKS = (
 # Modules that may, later, define CALVIN_TASKS; cross-checked when present.
 _CALVIN_TASK_MODULES = ("envs.tasks", "envs.calvin_tasks", "envs.calvin", "envs.calvin_env", "envs.scene")
 
-_THREADS_AT_IMPORT = torch.get_num_threads()
-
-
 def _norm(s: str) -> str:
     return s.strip().lower()
 
@@ -204,7 +201,9 @@ def test_encoder_shape_dtype_unit_norm(encoder, eval_embeddings):
 
 
 def test_encoder_does_not_change_global_torch_threads(encoder, eval_embeddings):
-    assert torch.get_num_threads() == _THREADS_AT_IMPORT
+    before = torch.get_num_threads()
+    encoder._compute(["a sentence that no cache holds, to run the model"])
+    assert torch.get_num_threads() == before  # (other test modules may have set it: compare around the call)
     assert torch.is_grad_enabled()  # no_grad was scoped to encode(), not left on
     assert str(next(encoder.model.parameters()).device) == "cpu"
 
