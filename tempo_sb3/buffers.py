@@ -28,10 +28,10 @@ def latent_buffer(size: int, h_shape: tuple, action_dim: int, device="cpu", opti
 
 def add_transition(buffers: dict, h, z, a, reward, next_h, done, infos) -> None:
     """Add one transition (batch of one env) to each buffer, in the layout that buffer holds."""
-    layouts = {"semantic": z.reshape(1, -1), "action": np.concatenate([z.reshape(1, -1), a.reshape(1, -1)], 1),
-               "joint": a.reshape(1, -1)}
-    for name, buffer in buffers.items():
-        buffer.add(h, next_h, layouts[name], reward, done, infos)
+    layouts = {"semantic": lambda: z.reshape(1, -1), "joint": lambda: a.reshape(1, -1),
+               "action": lambda: np.concatenate([z.reshape(1, -1), a.reshape(1, -1)], 1)}
+    for name, buffer in buffers.items():  # only the layouts this algorithm's buffers hold are built
+        buffer.add(h, next_h, layouts[name](), reward, done, infos)
 
 
 def sample_batch(buffer: ReplayBuffer, name: str, batch_size: int, z_shape: tuple, a_shape: tuple) -> Batch:

@@ -173,8 +173,9 @@ class LatentCollector(OffPolicyAlgorithm):
         return self.policy.unscale_action(scaled), scaled
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
-        next_obs = copy.deepcopy(new_obs)
-        if dones[0] and infos[0].get("terminal_observation") is not None:
+        next_obs = new_obs
+        if dones[0] and infos[0].get("terminal_observation") is not None:  # copy only when it differs
+            next_obs = copy.deepcopy(new_obs)
             for key, value in infos[0]["terminal_observation"].items():
                 next_obs[key][0] = value
         next_h = self._features(next_obs)
