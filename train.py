@@ -87,6 +87,16 @@ def run_zoo(args) -> int:
     return 0
 
 
+def json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"{text!r} is not JSON ({error})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a JSON object")
+    return value
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=ALGOS, required=True, help="what to train")
@@ -98,6 +108,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--minutes", type=float, default=None, help="stop after this much training time")
     sft.add_argument("--batch-size", type=int, default=128)
     sft.add_argument("--lr", type=float, default=3e-4)
+    sft.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                     help="after the warm-up: constant, or cosine decay to 5%% of --lr at --steps")
+    sft.add_argument("--policy-kwargs", type=json_object, default={},
+                     help='VLAPolicy kwargs as JSON, e.g. \'{"backbone_kwargs": {"hidden": 512}}\'')
     sft.add_argument("--ema", type=float, default=None, help="EMA decay of the exported weights (e.g. 0.999)")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
@@ -143,6 +157,7 @@ def main(argv=None) -> int:
 
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
+                       lr_schedule=args.lr_schedule, policy_kwargs=args.policy_kwargs,
                        save_every=args.save_freq, seed=args.seed, threads=args.threads)
     try:
         summary = train_sft(config, progress=not args.no_progress)

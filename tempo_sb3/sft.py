@@ -32,6 +32,7 @@ from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -46,6 +47,8 @@ class SFTConfig:
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 500
+    lr_schedule: str = "constant"  # or "cosine": decay from lr to lr * min_lr_ratio at ``steps`` (after the warm-up)
+    min_lr_ratio: float = 0.05
     ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
     save_every: int = 1000
@@ -62,6 +65,10 @@ class SFTConfig:
                 raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if not 0 <= self.min_lr_ratio <= 1:
+            raise ValueError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio!r}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if not self.demos:
@@ -153,7 +160,14 @@ def _to_tensors(obs: dict, actions: np.ndarray) -> tuple[dict, th.Tensor]:
 
 
 def _learning_rate(config: SFTConfig, step: int) -> float:
-    return config.lr * min(1.0, (step + 1) / config.warmup_steps)
+    """Linear warm-up, then constant or a cosine decay to ``lr * min_lr_ratio`` at ``steps``."""
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    if config.lr_schedule == "constant":
+        return config.lr
+    progress = min(1.0, (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps))
+    floor = config.lr * config.min_lr_ratio
+    return floor + 0.5 * (config.lr - floor) * (1 + np.cos(np.pi * progress))
 
 
 def _save_checkpoint(path: Path, policy, ema, step: int, elapsed: float, rng: np.random.Generator,

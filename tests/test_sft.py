@@ -12,7 +12,7 @@ import torch as th
 from envs import demos
 from tempo_sb3.evaluation import ModelPolicy
 from tempo_sb3.policies import VLAPolicy
-from tempo_sb3.sft import DemoDataset, SFTConfig, train_sft
+from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,6 +84,20 @@ def test_sft_refuses_bad_settings(recording, tmp_path):
         train_sft(_config(tmp_path / "nowhere", tmp_path / "other"), progress=False)
     with pytest.raises(ValueError, match="steps must be a positive int, got 0"):
         train_sft(_config(recording, tmp_path / "other", steps=0), progress=False)
+    with pytest.raises(ValueError, match="lr_schedule must be one of .*got 'linear'"):
+        train_sft(_config(recording, tmp_path / "other", lr_schedule="linear"), progress=False)
+
+
+def test_cosine_schedule_warms_up_then_decays_to_its_floor():
+    config = SFTConfig(demos=["x"], out="y", steps=1100, lr=1e-3, warmup_steps=100, lr_schedule="cosine",
+                       min_lr_ratio=0.1)
+    rates = [_learning_rate(config, step) for step in range(1200)]
+    assert rates[0] == pytest.approx(1e-5) and rates[99] == pytest.approx(1e-3)
+    assert rates[600] == pytest.approx(0.55e-3)  # half way through the decay: the mean of lr and its floor
+    assert rates[1100] == rates[1199] == pytest.approx(1e-4)
+    assert all(a >= b for a, b in zip(rates[100:], rates[101:]))
+    constant = SFTConfig(demos=["x"], out="y", steps=1100, lr=1e-3, warmup_steps=100)
+    assert _learning_rate(constant, 1099) == 1e-3
 
 
 # --- evaluate.py on a saved policy -------------------------------------------------------------------------------
