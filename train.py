@@ -37,25 +37,37 @@ def rl_algorithms() -> dict:
 
 def check_config(path: Path, env_id: str, algo: str) -> dict:
     """The YAML entry for ``env_id``; any key that is neither rl-zoo3's nor the algorithm's is a ValueError."""
-    import inspect
-
     import yaml
-
-    from tempo_sb3.tempo import LatentCollector
 
     if not path.is_file():
         raise ValueError(f"config file {path} does not exist")
     config = yaml.safe_load(path.read_text()) or {}
     if env_id not in config:
         raise ValueError(f"{path} has no entry for {env_id}; it has {sorted(config)}")
-    cls = rl_algorithms()[algo]
-    accepted = set()
-    for klass in (cls, LatentCollector):
-        accepted |= set(inspect.signature(klass.__init__).parameters) - {"self", "policy", "env", "kwargs"}
-    unknown = sorted(set(config[env_id]) - ZOO_KEYS - accepted)
+    unknown = sorted(set(config[env_id]) - accepted_keys(algo))
     if unknown:
         raise ValueError(f"{path}: unknown keys for {algo} under {env_id}: {unknown}")
     return config[env_id]
+
+
+def accepted_keys(algo: str) -> set:
+    """rl-zoo3's own YAML keys and the algorithm's constructor arguments."""
+    import inspect
+
+    from tempo_sb3.tempo import LatentCollector
+
+    accepted = set(ZOO_KEYS)
+    for klass in (rl_algorithms()[algo], LatentCollector):
+        accepted |= set(inspect.signature(klass.__init__).parameters) - {"self", "policy", "env", "kwargs"}
+    return accepted
+
+
+def check_overrides(overrides, algo: str) -> None:
+    """``--hyperparams`` entries must be KEY:VALUE with a key the YAML could hold."""
+    for item in overrides:
+        key = item.split(":", 1)[0]
+        if ":" not in item or key not in accepted_keys(algo):
+            raise ValueError(f"--hyperparams {item!r}: expected KEY:VALUE with KEY one of {algo}'s settings")
 
 
 def run_zoo(args) -> int:
@@ -80,8 +92,11 @@ def run_zoo(args) -> int:
         argv += ["--save-replay-buffer"]
     if args.progress:
         argv += ["--progress"]
+    overrides = list(args.hyperparams)
     if args.pretrained is not None:
-        argv += ["--hyperparams", f"pretrained:{str(args.pretrained)!r}"]
+        overrides.append(f"pretrained:{str(args.pretrained)!r}")
+    if overrides:
+        argv += ["--hyperparams", *overrides]
     sys.argv = argv
     rl_zoo3.train.train()
     return 0
@@ -128,6 +143,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     rl.add_argument("--save-replay-buffer", action="store_true", help="save both buffers next to the model")
     rl.add_argument("-f", "--log-folder", type=Path, default=Path("logs"), help="rl-zoo3 log folder")
     rl.add_argument("--progress", action="store_true", help="progress bar")
+    rl.add_argument("-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE",
+                    help="override YAML entries, rl-zoo3 style (e.g. batch_size:64 learning_starts:200)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -144,6 +161,7 @@ def parse_args(argv=None) -> argparse.Namespace:
             parser.error(f"--pretrained {args.pretrained}: no such file")
         try:
             check_config(args.conf_file, args.env, args.algo)
+            check_overrides(args.hyperparams, args.algo)
         except ValueError as error:
             parser.error(str(error))
     return args

@@ -168,11 +168,21 @@ def summarize(results: Sequence[ChainResult]) -> dict:
 
 
 def results_table(summary: dict, title: str = "CALVIN long-horizon evaluation") -> Table:
-    table = Table(title=f"{title} ({summary['n_chains']} chains)")
+    return comparison_table({None: summary}, title=f"{title} ({summary['n_chains']} chains)")
+
+
+def comparison_table(summaries: dict, title: str = "CALVIN long-horizon evaluation") -> Table:
+    """CALVIN's table, one row per policy: ``{name: summarize(...)}`` (a ``None`` name: no policy column)."""
+    table = Table(title=title)
+    named = any(name is not None for name in summaries)
+    if named:
+        table.add_column("policy")
     for k in range(1, CHAIN_LENGTH + 1):
         table.add_column(f"SR{k}", justify="right")
     table.add_column("Avg. Len.", justify="right", style="bold")
-    table.add_row(*[f"{100 * s:.1f}%" for s in summary["sr"]], f"{summary['avg_len']:.2f}")
+    for name, summary in summaries.items():
+        cells = [f"{100 * s:.1f}%" for s in summary["sr"]] + [f"{summary['avg_len']:.2f}"]
+        table.add_row(*([str(name)] if named else []), *cells)
     return table
 
 

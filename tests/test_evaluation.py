@@ -4,7 +4,9 @@ import gymnasium as gym
 import pytest
 
 import envs  # noqa: F401
-from tempo_sb3.evaluation import ChainResult, RandomPolicy, run_chains, summarize
+from rich.console import Console
+
+from tempo_sb3.evaluation import ChainResult, RandomPolicy, comparison_table, run_chains, summarize
 
 TASKS = ("open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block")
 
@@ -20,6 +22,17 @@ def test_sr_and_avg_len_on_hand_made_results():
     assert summary["per_task"]["open_drawer"] == {"success_rate": 6 / 8, "count": 8}
     assert summary["per_task"]["turn_on_led"] == {"success_rate": 5 / 6, "count": 6}
     assert summary["per_task"]["stack_block"] == {"success_rate": 2 / 3, "count": 3}
+
+
+def test_comparison_table_has_one_row_per_policy():
+    sft = summarize([ChainResult(i, TASKS, s) for i, s in enumerate([0, 1])])
+    tempo = summarize([ChainResult(i, TASKS, s) for i, s in enumerate([2, 5])])
+    console = Console(width=120, record=True)
+    console.print(comparison_table({"SFT": sft, "TEMPO": tempo}))
+    rows = [line for line in console.export_text().splitlines() if "SFT" in line or "TEMPO" in line]
+    assert len(rows) == 2
+    assert "50.0%" in rows[0] and "0.0%" in rows[0] and "0.50" in rows[0]
+    assert rows[1].count("100.0%") == 2 and "3.50" in rows[1]
 
 
 def test_summarize_rejects_empty():

@@ -65,6 +65,11 @@ def test_unknown_config_keys_are_refused(train_module, tmp_path, capsys):
     with pytest.raises(SystemExit):
         train_module.parse_args(["--algo", "tempo", "--env", "CalvinReplica-E-v0"])
     assert "has no entry for CalvinReplica-E-v0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_module.parse_args(["--algo", "flower_rl", "--hyperparams", "batch_size:64", "update_ratio:'5:1'"])
+    assert "--hyperparams \"update_ratio:'5:1'\"" in capsys.readouterr().err  # a TEMPO knob, not FlowerRL's
+    args = train_module.parse_args(["--algo", "tempo", "--hyperparams", "batch_size:64", "learning_starts:10"])
+    assert args.hyperparams == ["batch_size:64", "learning_starts:10"]
 
 
 def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tmp_path, monkeypatch):
@@ -73,12 +78,9 @@ def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tmp_pat
     policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
                        backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
     policy.save(str(tmp_path / "sft.pt"))
-    config = tmp_path / "tempo.yml"
-    config.write_text((ROOT / "zoo_configs" / "tempo.yml").read_text().replace("learning_starts: 500",
-                                                                                "learning_starts: 10")
-                      .replace("batch_size: 256", "batch_size: 8").replace("buffer_size: 100000", "buffer_size: 500"))
     monkeypatch.setattr(sys, "argv", sys.argv[:1])
-    common = ["--conf-file", str(config), "-f", str(tmp_path / "logs"), "--seed", "1"]
+    common = ["-f", str(tmp_path / "logs"), "--seed", "1",
+              "--hyperparams", "learning_starts:10", "batch_size:8", "buffer_size:500"]  # over zoo_configs/tempo.yml
     assert train_module.main(["--algo", "tempo", "--pretrained", str(tmp_path / "sft.pt"), "-n", "30",
                               "--save-replay-buffer", *common]) == 0
     run = tmp_path / "logs" / "tempo" / "CalvinReplica-D-v0_1"

@@ -1,0 +1,112 @@
+#!/usr/bin/env python
+"""The main job, small and end to end: a committed SFT checkpoint, a short TEMPO post-training on scene D, and
+SFT against TEMPO under CALVIN's protocol (what ``make demo`` runs).
+
+    python demo.py                                   # defaults below: a few minutes per stage on 2 cores
+    python demo.py --timesteps 3000 --n-chains 200 --seed 1 --out runs/demo_long
+
+Stages (each prints its own progress):
+1. evaluate the SFT policy (``--sft``, default ``checkpoints/sft_state_abc/policy.pt``) on the first
+   ``--n-chains`` evaluation chains of scene D;
+2. post-train it with TEMPO (``zoo_configs/tempo.yml``'s entry for CalvinReplica-D-v0, with the short-run settings
+   of ``DEMO_SETTINGS``) for ``--timesteps`` chunks and save ``OUT/tempo.zip`` (TensorBoard in ``OUT/tb``);
+3. evaluate the post-trained policy on the same chains and print both rows in one table (``OUT/demo.json``).
+A rerun with the same ``--out`` reuses a finished ``tempo.zip`` instead of training again (``--retrain`` to redo).
+The numbers of so short a run say that the pipeline works, not how well TEMPO works: see the README for those.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import torch as th
+from rich.console import Console
+
+import envs  # noqa: F401  (registers the env ids)
+from evaluate import make_env, make_policy
+from tempo_sb3 import TEMPO
+from tempo_sb3.evaluation import comparison_table, run_chains_parallel, summarize
+from train import ZOO_KEYS, check_config
+
+ROOT = Path(__file__).resolve().parent
+ENV_ID = "CalvinReplica-D-v0"
+DEFAULT_SFT = ROOT / "checkpoints" / "sft_state_abc" / "policy.pt"
+# A short run must let the actors move within it: fewer collection steps before learning and a shorter critic
+# warm-up than the full recipe's, and a smaller batch (each update runs the flow expert's Euler steps).
+DEMO_SETTINGS = dict(learning_starts=200, actor_warmup_steps=300, batch_size=64)
+
+
+def post_train(sft: Path, out: Path, timesteps: int, seed: int, conf_file: Path) -> Path:
+    config = check_config(conf_file, ENV_ID, "tempo")
+    kwargs = {k: v for k, v in config.items() if k not in ZOO_KEYS}  # TEMPO's own constructor arguments
+    kwargs.update(DEMO_SETTINGS, pretrained=str(sft))
+    th.set_num_threads(1)  # MLP-sized updates at batch 64: one thread is fastest (design.md §4)
+    env = gym.make(ENV_ID, **config.get("env_kwargs", {}))
+    model = TEMPO(config["policy"], env, seed=seed, tensorboard_log=str(out / "tb"), **kwargs)
+    model.learn(timesteps, progress_bar=True)
+    path = out / "tempo.zip"
+    model.save(path)
+    env.close()
+    return path
+
+
+def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
+    from tempo_sb3.evaluation import model_env_settings
+
+    settings = model_env_settings(path)
+    env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
+                                    settings.get("resolutions"))
+    policy_factory = functools.partial(make_policy, "model", seed, model=path)
+    return summarize(run_chains_parallel(env_factory, policy_factory, range(n_chains), workers=workers))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sft", type=Path, default=DEFAULT_SFT, help="the SFT policy.pt to start from")
+    parser.add_argument("--timesteps", type=int, default=1000, help="TEMPO post-training chunks")
+    parser.add_argument("--n-chains", type=int, default=100, help="evaluation chains of scene D, from the first")
+    parser.add_argument("--workers", type=int, default=2, help="evaluation processes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--conf-file", type=Path, default=ROOT / "zoo_configs" / "tempo.yml")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
+    parser.add_argument("--retrain", action="store_true", help="post-train again even if OUT/tempo.zip exists")
+    args = parser.parse_args(argv)
+    if not args.sft.is_file():
+        parser.error(f"--sft {args.sft}: no such file")
+    if args.timesteps <= DEMO_SETTINGS["learning_starts"]:
+        parser.error(f"--timesteps {args.timesteps}: must exceed learning_starts={DEMO_SETTINGS['learning_starts']}")
+    if not 1 <= args.n_chains <= 1000:
+        parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
+    if args.workers < 1:
+        parser.error(f"--workers must be a positive int, got {args.workers}")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    console = Console()
+    args.out.mkdir(parents=True, exist_ok=True)
+    console.rule(f"1/3  SFT policy {args.sft}")
+    summaries = {"SFT": evaluate_model(args.sft, args.n_chains, args.workers, args.seed)}
+    tempo_path = args.out / "tempo.zip"
+    console.rule(f"2/3  TEMPO post-training, {args.timesteps} chunks on {ENV_ID}")
+    if tempo_path.is_file() and not args.retrain:
+        console.print(f"reusing {tempo_path} (--retrain to train again)")
+    else:
+        tempo_path = post_train(args.sft, args.out, args.timesteps, args.seed, args.conf_file)
+    console.rule("3/3  TEMPO policy")
+    summaries[f"TEMPO ({args.timesteps} chunks)"] = evaluate_model(tempo_path, args.n_chains, args.workers, args.seed)
+    console.print(comparison_table(summaries, title=f"Scene D, first {args.n_chains} evaluation chains"))
+    (args.out / "demo.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
+                                                    "results": summaries}, indent=2))
+    console.print(f"wrote {args.out / 'demo.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
