@@ -8,7 +8,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from tempo_sb3.buffers import sample_batch
 from tempo_sb3.td3_loop import JointLoop, ProjectedExpert
 from tempo_sb3.tempo import LatentCollector
 
@@ -41,7 +40,7 @@ class FlowerRL(LatentCollector):
         stats: dict[str, list] = {}
         for _ in range(gradient_steps):
             for _ in range(self.n_critic_updates):
-                batch = sample_batch(self.buffers["joint"], "joint", batch_size, self.z_shape, self.a_shape)
+                batch = self._sample("joint", batch_size)
                 for key, value in self.joint.update(batch).items():
                     stats.setdefault(f"joint/{key}", []).append(value)
             self._n_updates += 1

@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import re
 from fractions import Fraction
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,8 +24,9 @@ from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from tempo_sb3.buffers import add_transition, latent_buffer, sample_batch
+from tempo_sb3.demo_replay import demo_buffers
 from tempo_sb3.policies import VLAPolicy
-from tempo_sb3.td3_loop import ActionLoop, JointLoop, LoopConfig, ProjectedExpert, SemanticLoop
+from tempo_sb3.td3_loop import ActionLoop, Batch, JointLoop, LoopConfig, ProjectedExpert, SemanticLoop
 
 RECIPE_DEFAULTS = dict(actor_warmup_steps=2000, target_clip=(0.0, 1.0), bc_alpha=2.5, actor_grad_clip=1.0,
                        actor_lr=3e-5)
@@ -80,7 +82,8 @@ class LatentCollector(OffPolicyAlgorithm):
                  target_noise: float = 0.2, target_noise_clip: float = 0.5, latent_target_noise: float = 0.05,
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
-                 actor_lr: float | None = None, task_set=None, drift_probe_size: int = 256,
+                 actor_lr: float | None = None, task_set=None, demonstrations=None, demo_fraction: float = 0.25,
+                 drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True):
         if recipe not in ("default", "paper_plain"):
@@ -96,6 +99,10 @@ class LatentCollector(OffPolicyAlgorithm):
         self.latent_target_noise, self.latent_target_noise_clip = latent_target_noise, latent_target_noise_clip
         self.critic_lr, self.drift_probe_size = critic_lr, drift_probe_size
         self.task_set = _check_task_set(task_set)
+        self.demonstrations = _check_demonstrations(demonstrations)
+        if not 0 < demo_fraction < 1:
+            raise ValueError(f"demo_fraction must be in (0, 1), got {demo_fraction!r}")
+        self.demo_fraction = demo_fraction
         policy_kwargs = dict(policy_kwargs or {})
         self._pretrained_state = None
         if pretrained is not None:
@@ -134,6 +141,8 @@ class LatentCollector(OffPolicyAlgorithm):
         sizes = {"semantic": z_size, "action": z_size + a_size, "joint": a_size}
         self.buffers = {name: latent_buffer(self.buffer_size, self.h_shape, sizes[name], self.device)
                         for name in self._buffer_names()}
+        self._layout_sizes = sizes
+        self.demo_buffers = {}  # built from the recordings when learning starts (also after a load), never saved
         self.replay_buffer = self.buffers[self._buffer_names()[0]]  # what SB3's base class reads (e.g. its size)
         self._convert_train_freq()
 
@@ -192,18 +201,34 @@ class LatentCollector(OffPolicyAlgorithm):
     def _setup_learn(self, *args, **kwargs):
         result = super()._setup_learn(*args, **kwargs)
         self._last_h = None  # the env may have been reset
+        if self.demonstrations and not self.demo_buffers:
+            self.demo_buffers = demo_buffers(self.policy, self.reference_projection(), self.demonstrations,
+                                             self._buffer_names(), self._layout_sizes)
         return result
+
+    def reference_projection(self) -> th.nn.Module:
+        """The frozen copy of the pretrained projection pi^s (saved with the loops)."""
+        if "semantic" in self.loops:
+            return self.loops["semantic"].reference
+        return self.loops["joint"].reference.projection
+
+    def _sample(self, name: str, batch_size: int) -> Batch:
+        """A minibatch of loop ``name``: with demonstrations, ``demo_fraction`` of it comes from them."""
+        if not self.demo_buffers:
+            return sample_batch(self.buffers[name], name, batch_size, self.z_shape, self.a_shape)
+        n_demo = max(1, round(self.demo_fraction * batch_size))
+        parts = [sample_batch(self.buffers[name], name, batch_size - n_demo, self.z_shape, self.a_shape),
+                 sample_batch(self.demo_buffers[name], name, n_demo, self.z_shape, self.a_shape)]
+        return Batch(*(th.cat([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Batch)))
 
     # --- logging helpers --------------------------------------------------------------------------------------------
     def latent_drift(self) -> float | None:
         """Mean per-token || pi^s(h) - pi^s_pretrained(h) || on a fixed probe set of replayed h (beyond the paper)."""
         if self.drift_probe is None:
             return None
-        reference = self.loops.get("semantic", self.loops.get("joint")).reference
         with th.no_grad():
             probe = self.drift_probe.to(self.device)
-            now = self.policy.projection(probe)
-            before = reference(probe) if "semantic" in self.loops else reference.projection(probe)
+            now, before = self.policy.projection(probe), self.reference_projection()(probe)
         return float((now - before).norm(dim=-1).mean())
 
     def _record(self, stats: dict[str, list]) -> None:
@@ -215,7 +240,7 @@ class LatentCollector(OffPolicyAlgorithm):
             self.logger.record("semantic/latent_drift", drift)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "buffers", *self.loop_names, "_last_h", "_last_z",
+        return [*super()._excluded_save_params(), "buffers", "demo_buffers", *self.loop_names, "_last_h", "_last_z",
                 "_pretrained_state"]
 
     def _get_torch_save_params(self):
@@ -301,7 +326,7 @@ class TEMPO(LatentCollector):
         for _ in range(gradient_steps):
             for name, count in (("semantic", self.n_semantic_updates), ("action", self.n_action_updates)):
                 for _ in range(count):
-                    batch = sample_batch(self.buffers[name], name, batch_size, self.z_shape, self.a_shape)
+                    batch = self._sample(name, batch_size)
                     for key, value in self.loops[name].update(batch).items():
                         stats.setdefault(f"{name}/{key}", []).append(value)
             self._n_updates += 1
@@ -327,6 +352,16 @@ def _check_task_set(task_set):
     if unknown or not tasks:
         raise ValueError(f"task_set: {unknown or task_set!r} not in CALVIN's 34 subtasks")
     return frozenset(tasks)
+
+
+def _check_demonstrations(demonstrations) -> list[str] | None:
+    if demonstrations is None:
+        return None
+    folders = [demonstrations] if isinstance(demonstrations, (str, Path)) else list(demonstrations)
+    missing = [str(f) for f in folders if not (Path(f) / "manifest.json").is_file()]
+    if missing or not folders:
+        raise ValueError(f"demonstrations: {missing or demonstrations!r} are not recordings (envs.demos output)")
+    return [str(f) for f in folders]
 
 
 def _pretrained_parts(path, policy_kwargs: dict, env) -> tuple[dict, dict]:

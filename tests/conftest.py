@@ -26,6 +26,17 @@ def chains():
     return envs.make_chains(1000)
 
 
+@pytest.fixture(scope="session")
+def recording(tmp_path_factory):
+    """A small real recording (2 play episodes of 2 subtasks in scene D, 32x32 cameras), shared by SFT and RL."""
+    from envs import demos
+
+    out = tmp_path_factory.mktemp("demos")
+    demos.record(out, ["D"], episodes=2, seed=3, noise=1.0, static_resolution=32, gripper_resolution=32,
+                 subtasks_per_episode=2, progress=False)
+    return out
+
+
 @pytest.fixture(scope="module")
 def make_env():
     """``make_env(scene)``: one 7-D env with state observations per scene for the module, closed at its end."""

@@ -17,14 +17,6 @@ from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("demos")
-    demos.record(out, ["D"], episodes=2, seed=3, noise=1.0, static_resolution=32, gripper_resolution=32,
-                 subtasks_per_episode=2, progress=False)
-    return out
-
-
 def _config(recording, out, **overrides) -> SFTConfig:
     base = dict(demos=[str(recording)], out=str(out), backbone="state", steps=40, batch_size=32, save_every=20,
                 log_every=10, warmup_steps=10, threads=1,

@@ -163,6 +163,34 @@ def test_save_load_predicts_the_same_and_learning_continues(algo, pretrained, tm
     assert all(b.pos == 50 for b in loaded.buffers.values())
 
 
+def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(pretrained, recording):
+    from envs.demos import iter_segments
+
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, demonstrations=str(recording),
+                         demo_fraction=0.25, **FAST))
+    segments = list(iter_segments(recording, success=True))
+    chunks = [int(np.ceil((s["end"] - s["start"]) / 10)) for s in segments]
+    demo_s, demo_a = model.demo_buffers["semantic"], model.demo_buffers["action"]
+    assert demo_s.size() == demo_a.size() == sum(chunks)
+    # one reward, and the end of bootstrapping, at the chunk holding each segment's last action
+    ends = np.cumsum(chunks) - 1
+    np.testing.assert_array_equal(np.flatnonzero(demo_a.rewards[:sum(chunks), 0]), ends)
+    np.testing.assert_array_equal(demo_a.dones, demo_a.rewards)
+    # the action loop's demo chunk is the recorded one; z is the pretrained projection's, the same in D_S and D_A
+    z_size = int(np.prod(model.z_shape))
+    np.testing.assert_allclose(demo_a.actions[0, 0, z_size:].reshape(10, 7), segments[0]["rel_actions"][:10])
+    np.testing.assert_array_equal(demo_a.actions[:, 0, :z_size], demo_s.actions[:, 0])
+    h = th.as_tensor(demo_a.observations[:3, 0])
+    with th.no_grad():
+        expected_z = model.reference_projection()(h).flatten(1).numpy()
+    np.testing.assert_allclose(demo_a.actions[:3, 0, :z_size], expected_z, atol=1e-6)
+    # a minibatch of 16: 12 online transitions, then 4 demonstrations
+    batch = model._sample("action", 16)
+    demo_h = th.as_tensor(demo_a.observations[:demo_a.size(), 0]).flatten(1)
+    is_demo = [bool((demo_h == row.flatten()).all(1).any()) for row in batch.h]
+    assert is_demo == [False] * 12 + [True] * 4
+
+
 def test_same_seed_gives_identical_training(pretrained):
     runs = [filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST)) for _ in range(2)]
     for key, value in runs[0].policy.state_dict().items():
@@ -180,6 +208,8 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(task_set=["open_drawer", "fly_away"]), r"\['fly_away'\] not in CALVIN's 34 subtasks"),
     (dict(n_action_updates=0), "n_action_updates must be a positive int, got 0"),
     (dict(recipe="fancy"), "recipe must be 'default' or 'paper_plain'"),
+    (dict(demonstrations="nowhere"), r"demonstrations: \['nowhere'\] are not recordings"),
+    (dict(demo_fraction=1.0), r"demo_fraction must be in \(0, 1\), got 1.0"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
