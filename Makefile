@@ -19,8 +19,9 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PIP) install -e ".[dev]"
 	touch $(STAMP)
 
+# The main job, small: the committed SFT checkpoint, a short TEMPO post-training, SFT vs TEMPO on 100 chains.
 demo: $(STAMP)
-	$(PY) evaluate.py --policy expert --scene D --n-chains 20 --workers 2
+	$(PY) demo.py
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 tests

@@ -1,0 +1,50 @@
+"""demo.py (make demo): SFT -> short TEMPO post-training -> one table, end to end on a tiny policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch as th
+
+import envs  # noqa: F401
+from tempo_sb3 import TEMPO, VLAPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def demo_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
+    import demo
+
+    return demo
+
+
+def test_demo_post_trains_evaluates_both_and_reuses_its_model(demo_module, tmp_path, capsys):
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+    th.manual_seed(0)
+    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
+                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+    policy.save(str(tmp_path / "sft.pt"))
+    args = ["--sft", str(tmp_path / "sft.pt"), "--timesteps", "210", "--n-chains", "1", "--workers", "1",
+            "--out", str(tmp_path / "demo")]
+    assert demo_module.main(args) == 0
+    model = TEMPO.load(tmp_path / "demo" / "tempo.zip")
+    assert model.num_timesteps == 210 and int(model.action.critic_updates) == 10  # learning_starts 200
+    results = json.loads((tmp_path / "demo" / "demo.json").read_text())["results"]
+    assert list(results) == ["SFT", "TEMPO (210 chunks)"] and results["SFT"]["n_chains"] == 1
+    assert "SFT" in capsys.readouterr().out
+    assert demo_module.main(args) == 0  # a rerun reuses the trained model
+    assert "reusing" in capsys.readouterr().out
+
+
+def test_demo_refuses_bad_arguments(demo_module, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        demo_module.parse_args(["--sft", str(tmp_path / "missing.pt")])
+    assert "missing.pt: no such file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        demo_module.parse_args(["--sft", __file__, "--timesteps", "100"])
+    assert "must exceed learning_starts=200" in capsys.readouterr().err
