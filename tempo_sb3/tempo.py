@@ -28,7 +28,9 @@ from tempo_sb3.demo_replay import demo_buffers
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.td3_loop import ActionLoop, Batch, JointLoop, LoopConfig, ProjectedExpert, SemanticLoop
 
-RECIPE_DEFAULTS = dict(actor_warmup_steps=2000, target_clip=(0.0, 1.0), bc_alpha=2.5, actor_grad_clip=1.0,
+# bc_alpha: TD3+BC's 2.5 let both algorithms wreck the SFT policy on the replica within 4000 chunks; 0.02 kept
+# it near its start (README, "Measured: post-training").
+RECIPE_DEFAULTS = dict(actor_warmup_steps=2000, target_clip=(0.0, 1.0), bc_alpha=0.02, actor_grad_clip=1.0,
                        actor_lr=3e-5)
 PAPER_PLAIN = dict(actor_warmup_steps=0, target_clip=None, bc_alpha=None, actor_grad_clip=None, actor_lr=3e-4)
 

@@ -37,6 +37,22 @@ def recording(tmp_path_factory):
     return out
 
 
+@pytest.fixture()
+def tiny_sft_policy(tmp_path):
+    """A saved, untrained VLAPolicy for the state chunk env, small enough for end-to-end runs in seconds."""
+    import gymnasium as gym
+    import torch as th
+
+    from tempo_sb3 import VLAPolicy
+
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+    th.manual_seed(0)
+    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
+                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+    policy.save(str(tmp_path / "sft.pt"))
+    return tmp_path / "sft.pt"
+
+
 @pytest.fixture(scope="module")
 def make_env():
     """``make_env(scene)``: one 7-D env with state observations per scene for the module, closed at its end."""

@@ -5,12 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import pytest
-import torch as th
 
-import envs  # noqa: F401
-from tempo_sb3 import TEMPO, VLAPolicy
+from tempo_sb3 import TEMPO
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,13 +20,8 @@ def demo_module(monkeypatch):
     return demo
 
 
-def test_demo_post_trains_evaluates_both_and_reuses_its_model(demo_module, tmp_path, capsys):
-    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
-    th.manual_seed(0)
-    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
-                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
-    policy.save(str(tmp_path / "sft.pt"))
-    args = ["--sft", str(tmp_path / "sft.pt"), "--timesteps", "210", "--n-chains", "1", "--workers", "1",
+def test_demo_post_trains_evaluates_both_and_reuses_its_model(demo_module, tiny_sft_policy, tmp_path, capsys):
+    args = ["--sft", str(tiny_sft_policy), "--timesteps", "210", "--n-chains", "1", "--workers", "1",
             "--out", str(tmp_path / "demo")]
     assert demo_module.main(args) == 0
     model = TEMPO.load(tmp_path / "demo" / "tempo.zip")

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
-import torch as th
 
 import envs  # noqa: F401
 from tempo_sb3 import TEMPO, VLAPolicy
@@ -72,16 +71,11 @@ def test_unknown_config_keys_are_refused(train_module, tmp_path, capsys):
     assert args.hyperparams == ["batch_size:64", "learning_starts:10"]
 
 
-def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tmp_path, monkeypatch):
-    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
-    th.manual_seed(0)
-    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
-                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
-    policy.save(str(tmp_path / "sft.pt"))
+def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tiny_sft_policy, tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", sys.argv[:1])
     common = ["-f", str(tmp_path / "logs"), "--seed", "1",
               "--hyperparams", "learning_starts:10", "batch_size:8", "buffer_size:500"]  # over zoo_configs/tempo.yml
-    assert train_module.main(["--algo", "tempo", "--pretrained", str(tmp_path / "sft.pt"), "-n", "30",
+    assert train_module.main(["--algo", "tempo", "--pretrained", str(tiny_sft_policy), "-n", "30",
                               "--save-replay-buffer", *common]) == 0
     run = tmp_path / "logs" / "tempo" / "CalvinReplica-D-v0_1"
     model = TEMPO.load(run / "CalvinReplica-D-v0.zip")
