@@ -2,6 +2,8 @@
 
     import gymnasium as gym, envs
     env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+
+and of the paper's two real-robot tasks (envs/realworld.py): ``BlockSlide-v0``, ``CarRetrieval-v0``.
 """
 
 import gymnasium as gym
@@ -16,5 +18,11 @@ for _scene, _env_id in zip(SCENE_NAMES, ENV_IDS):
     if _env_id not in gym.registry:
         gym.register(id=_env_id, entry_point="envs.calvin:make_calvin_env", kwargs={"scene": _scene})
 
-__all__ = ["CALVIN_TASKS", "Chain", "ENV_IDS", "SCENE_NAMES", "completed_tasks", "is_task_success", "make_chains",
-           "validate_tasks"]
+REALWORLD_TASKS = ("block_slide", "car_retrieval")
+REALWORLD_ENV_IDS = ("BlockSlide-v0", "CarRetrieval-v0")
+for _task, _env_id in zip(REALWORLD_TASKS, REALWORLD_ENV_IDS):
+    if _env_id not in gym.registry:
+        gym.register(id=_env_id, entry_point="envs.realworld:make_realworld_env", kwargs={"task": _task})
+
+__all__ = ["CALVIN_TASKS", "Chain", "ENV_IDS", "REALWORLD_ENV_IDS", "REALWORLD_TASKS", "SCENE_NAMES",
+           "completed_tasks", "is_task_success", "make_chains", "validate_tasks"]

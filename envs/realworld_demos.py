@@ -1,0 +1,187 @@
+"""Demonstrations for the real-world replicas (envs/realworld.py), in envs/demos.py's shard format.
+
+    python -m envs.realworld_demos --env BlockSlide-v0 --demos 60 --out data/blockslide --seed 0
+    python -m envs.realworld_demos --env CarRetrieval-v0 --demos 60 --out data/carretrieval --seed 0
+
+The paper collects 60 human demonstrations per real-world task; these are the scripted expert's
+(``envs.experts.realworld.RealWorldExpert``, privileged state), one episode each from a random start opening, so
+the set mixes episodes that open the drawer first with episodes that go straight for the object, in the
+proportion the start distribution gives.
+
+Noise injection is envs/demos.py's (its ``_Perturbation``): with probability ``--noise`` per demonstration, at a
+random step in [0, 60) the expert is perturbed for 5-15 steps, by Gaussian noise (std 0.5) on its 6 arm
+dimensions or by a random push (the expert paused); the gripper command is never perturbed. The expert re-reads the
+state every step, so it corrects. A failed attempt is discarded and the demonstration retried from another start:
+attempt a of demonstration j resets the env with a seed drawn from (seed, j, a), and the noise from the same key,
+so a resumed recording equals an uninterrupted one.
+
+Storage is envs/demos.py's, through its own writer (``Episode``, ``Segment``, ``write_shard``, the manifest): one
+shard per demonstration (``shard_000007.npz``) holding one successful segment, and ``manifest.json``; rerunning
+the same command resumes, a larger ``--demos`` extends, another config is refused. ``envs.demos.iter_segments(out,
+success=True)`` reads them. Per shard: ``scene`` = the env id, ``seg_task`` = the task (``block_slide`` /
+``car_retrieval``), ``seg_instruction`` = its instruction, ``robot_obs`` (T, 14) and ``scene_obs`` (T, 7) in the
+env's layouts, ``rel_actions`` (T, 7), ``perturbed``, ``rgb_static`` / ``rgb_gripper``; ``start_stream`` = the reset
+seed, ``start_index`` = the attempt; ``end_reason`` says whether the expert opened the drawer first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from envs.calvin import EP_LEN
+from envs.demos import (MANIFEST, NOISE_STD, Episode, Segment, _Perturbation, _progress, _rng, _stream_seed,
+                        _write_manifest, check_out_dir, read_manifest, shard_name, write_shard)
+from envs.sim import check_resolution
+
+FORMAT = 1
+MAX_ATTEMPTS = 20  # start states tried per demonstration before giving up
+KEY = 7  # first element of every random key here, apart from envs/demos.py's streams (0: play, 1: per-task)
+
+
+def _env_ids() -> tuple[str, ...]:
+    from envs import REALWORLD_ENV_IDS
+
+    return REALWORLD_ENV_IDS
+
+
+def validate(env_id, demos, seed, static_resolution, gripper_resolution, noise) -> None:
+    """ValueError naming the first bad argument."""
+    if env_id not in _env_ids():
+        raise ValueError(f"env={env_id!r}: expected one of {list(_env_ids())}")
+    if isinstance(demos, bool) or not isinstance(demos, (int, np.integer)) or demos < 1:
+        raise ValueError(f"demos must be a positive int, got {demos!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    check_resolution("static_resolution", static_resolution)
+    check_resolution("gripper_resolution", gripper_resolution)
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:
+        raise ValueError(f"noise={noise!r}: expected a probability in [0, 1]")
+
+
+def record_demo(env, expert, env_id: str, index: int, seed: int, noise: float,
+                resolutions: tuple[int, int]) -> Episode:
+    """Demonstration ``index``: the first successful attempt of the (perturbed) expert. ``env`` is unwrapped."""
+    for attempt in range(MAX_ATTEMPTS):
+        rng, reset_seed = _rng(KEY, seed, index, attempt), _stream_seed(KEY, seed, index, attempt)
+        obs, info = env.reset(seed=reset_seed)
+        expert.reset()
+        episode = Episode(env_id, index, (reset_seed, attempt),
+                          {"drawer_opening": round(info["start_opening"], 6), "opens_drawer": expert.opens_drawer},
+                          *resolutions)
+        noise_plan = _Perturbation(rng, noise)
+        success = perturbed_any = False
+        for step in range(EP_LEN):
+            perturbed = noise_plan.covers(step)
+            if perturbed and noise_plan.push:  # the expert is paused; its last gripper command is kept
+                action = np.concatenate([noise_plan.direction, np.zeros(3), [obs["robot_obs"][-1]]])
+            else:
+                action = np.array(expert(obs), dtype=np.float64)
+                if perturbed:
+                    action[:6] += rng.normal(0.0, NOISE_STD, 6)
+            action = np.clip(action, -1.0, 1.0).astype(np.float32)  # what the env executes
+            episode.add(obs, action, perturbed)
+            perturbed_any |= perturbed
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                success = bool(terminated)
+                break
+        if success:
+            episode.segments.append(Segment(0, len(episode), env.task, env.instruction, True, perturbed_any, []))
+            episode.end_reason = "drawer opened first" if expert.opens_drawer else "drawer already open enough"
+            return episode
+    raise RuntimeError(f"no successful demonstration {index} of {env_id} in {MAX_ATTEMPTS} attempts (seed {seed})")
+
+
+def record(out, env_id: str, demos: int, seed: int = 0, static_resolution: int = 64, gripper_resolution: int = 64,
+           noise: float = 0.3, progress: bool = True) -> dict:
+    """Record (or resume, or extend) demonstrations 0 .. ``demos`` - 1 of ``env_id`` in ``out``; returns the manifest.
+
+    The config (what decides a shard's content) leaves ``demos`` out: demonstration i depends on (seed, i) alone."""
+    from envs.experts.realworld import RealWorldExpert
+
+    validate(env_id, demos, seed, static_resolution, gripper_resolution, noise)
+    out = check_out_dir(out)
+    config = dict(format=FORMAT, mode="realworld", env=env_id, seed=int(seed), static_resolution=int(static_resolution),
+                  gripper_resolution=int(gripper_resolution), noise=float(noise))
+    manifest = {"config": config, "shards": []}
+    if (out / MANIFEST).exists():
+        old = read_manifest(out)
+        old_config = old.get("config", {})
+        if old_config != config:
+            diff = sorted(k for k in set(config) | set(old_config) if config.get(k) != old_config.get(k))
+            raise ValueError(f"out={str(out)!r} holds a recording with another config (differs in {diff}); "
+                             f"resume with the same arguments or use another folder")
+        manifest["shards"] = [e for e in old["shards"] if (out / e["file"]).is_file()]  # a lost shard is re-recorded
+    for stale in out.glob(".shard_*.tmp"):  # a shard interrupted while being written
+        stale.unlink()
+    done = {e["episode"] for e in manifest["shards"]}
+    todo = [i for i in range(demos) if i not in done]
+    resolutions = (int(static_resolution), int(gripper_resolution))
+    env = gym.make(env_id, obs_mode="rgb", static_resolution=resolutions[0],
+                   gripper_resolution=resolutions[1]).unwrapped
+    expert = RealWorldExpert(env)
+    frames_now, started = 0, time.perf_counter()
+    try:
+        with _progress(disable=not progress) as bar:
+            job = bar.add_task("episodes", total=demos, completed=demos - len(todo),
+                               frames=sum(e["frames"] for e in manifest["shards"]), fps=0.0)
+            for i in todo:
+                episode = record_demo(env, expert, env_id, i, seed, noise, resolutions)
+                size = write_shard(out / shard_name(i), episode)
+                manifest["shards"].append(dict(
+                    file=shard_name(i), episode=i, scene=env_id, frames=len(episode), bytes=size,
+                    end_reason=episode.end_reason,
+                    start=dict(stream=episode.start[0], index=episode.start[1], state=episode.start_state),
+                    segments=[asdict(seg) for seg in episode.segments]))
+                _write_manifest(out, manifest)
+                frames_now += len(episode)
+                bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
+                           fps=frames_now / (time.perf_counter() - started))
+    finally:
+        env.close()
+    if not todo:
+        _write_manifest(out, manifest)
+    return manifest
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m envs.realworld_demos", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", required=True, help=f"one of {list(_env_ids())}")
+    parser.add_argument("--demos", type=int, default=60, help="demonstrations to record (60 in the paper)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (created; rerun to resume)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--static-resolution", type=int, default=64)
+    parser.add_argument("--gripper-resolution", type=int, default=64)
+    parser.add_argument("--noise", type=float, default=0.3, help="probability that a demonstration is perturbed")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        validate(args.env, args.demos, args.seed, args.static_resolution, args.gripper_resolution, args.noise)
+        check_out_dir(args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    started, started_cpu = time.perf_counter(), time.process_time()
+    try:
+        manifest = record(args.out, args.env, args.demos, args.seed, args.static_resolution, args.gripper_resolution,
+                          args.noise, progress=not args.no_progress)
+    except (ValueError, RuntimeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    seconds, cpu = time.perf_counter() - started, time.process_time() - started_cpu
+    totals = manifest["totals"]
+    opened = sum(e["start"]["state"]["opens_drawer"] for e in manifest["shards"])
+    print(f"{args.out}: {totals['shards']} demonstrations ({opened} open the drawer first), {totals['frames']} "
+          f"frames, {totals['bytes'] / 2**20:.1f} MiB; this run {seconds:.1f} s ({cpu:.1f} s of CPU)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
