@@ -393,6 +393,17 @@ def write_shard(path: Path, episode: Episode) -> int:
     return Path(path).stat().st_size
 
 
+def add_shard(out: Path, manifest: dict, index: int, scene: str, episode: Episode) -> None:
+    """Write episode ``index`` as its shard and list it in the manifest (rewritten at once, so a resume keeps it)."""
+    size = write_shard(out / shard_name(index), episode)
+    manifest["shards"].append(dict(
+        file=shard_name(index), episode=index, scene=scene, frames=len(episode), bytes=size,
+        end_reason=episode.end_reason,
+        start=dict(stream=episode.start[0], index=episode.start[1], state=episode.start_state),
+        segments=[asdict(seg) for seg in episode.segments]))
+    _write_manifest(out, manifest)
+
+
 def load_shard(path) -> dict:
     """A shard's arrays (FRAME_KEYS, seg_*), ``scene``/``episode``/``seed`` as Python values, and ``segments``: a list
     of dicts with start, end, task, instruction, success, perturbed, also."""
@@ -580,13 +591,7 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
                 else:
                     episode = record_task_demo(env, expert, starts, scene, i, task, demo, demos, seed, noise, skills,
                                                resolutions)
-                size = write_shard(out / shard_name(i), episode)
-                manifest["shards"].append(dict(
-                    file=shard_name(i), episode=i, scene=scene, frames=len(episode), bytes=size,
-                    end_reason=episode.end_reason,
-                    start=dict(stream=episode.start[0], index=episode.start[1], state=episode.start_state),
-                    segments=[asdict(seg) for seg in episode.segments]))
-                _write_manifest(out, manifest)
+                add_shard(out, manifest, i, scene, episode)
                 frames_now += len(episode)
                 bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
                            fps=frames_now / (time.perf_counter() - started))

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import gymnasium as gym
@@ -37,7 +36,7 @@ import numpy as np
 
 from envs.calvin import EP_LEN
 from envs.demos import (MANIFEST, NOISE_STD, Episode, Segment, _Perturbation, _progress, _rng, _stream_seed,
-                        _write_manifest, check_out_dir, read_manifest, shard_name, write_shard)
+                        _write_manifest, add_shard, check_out_dir, read_manifest)
 from envs.sim import check_resolution
 
 FORMAT = 1
@@ -134,13 +133,7 @@ def record(out, env_id: str, demos: int, seed: int = 0, static_resolution: int =
                                frames=sum(e["frames"] for e in manifest["shards"]), fps=0.0)
             for i in todo:
                 episode = record_demo(env, expert, env_id, i, seed, noise, resolutions)
-                size = write_shard(out / shard_name(i), episode)
-                manifest["shards"].append(dict(
-                    file=shard_name(i), episode=i, scene=env_id, frames=len(episode), bytes=size,
-                    end_reason=episode.end_reason,
-                    start=dict(stream=episode.start[0], index=episode.start[1], state=episode.start_state),
-                    segments=[asdict(seg) for seg in episode.segments]))
-                _write_manifest(out, manifest)
+                add_shard(out, manifest, i, env_id, episode)
                 frames_now += len(episode)
                 bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
                            fps=frames_now / (time.perf_counter() - started))
