@@ -273,26 +273,32 @@ class CalvinReplicaEnv(gym.Env):
         }
 
     def render_static(self) -> np.ndarray:
-        c = STATIC_CAMERA
-        return self.static_camera.render(c["eye"], c["target"], c["up"])
+        return render_static(self.static_camera, STATIC_CAMERA)
 
     def _observation(self, render: bool) -> dict:
-        obs = {
-            "robot_obs": self.robot.observation().astype(np.float32),
-            "scene_obs": self.table.observation().astype(np.float32),
-            "lang": self._lang.copy(),
-        }
-        if render:
-            obs["rgb_static"] = self.render_static()
-            obs["rgb_gripper"] = self.gripper_camera.render(*self.robot.gripper_camera_pose())
-        return obs
+        return observation(self, self.table, render)
+
+
+def render_static(camera, pose: dict) -> np.ndarray:
+    return camera.render(pose["eye"], pose["target"], pose["up"])
+
+
+def observation(env, scene, render: bool) -> dict:
+    """The replica's observation, shared by every env built like it: ``robot_obs`` from ``env.robot``, ``scene_obs``
+    from ``scene``, ``lang``, and with ``render`` the static (``env.render_static()``) and the wrist camera."""
+    obs = {
+        "robot_obs": env.robot.observation().astype(np.float32),
+        "scene_obs": scene.observation().astype(np.float32),
+        "lang": env._lang.copy(),
+    }
+    if render:
+        obs["rgb_static"] = env.render_static()
+        obs["rgb_gripper"] = env.gripper_camera.render(*env.robot.gripper_camera_pose())
+    return obs
 
 
 def make_calvin_env(action_chunk: int | None = None, **kwargs) -> gym.Env:
     """Entry point of ``CalvinReplica-{A,B,C,D}-v0``: the 7-D env, or the chunk env when ``action_chunk`` is set."""
-    env = CalvinReplicaEnv(**kwargs)
-    if action_chunk is None:
-        return env
-    from envs.chunk import ActionChunkEnv
+    from envs.chunk import with_action_chunk
 
-    return ActionChunkEnv(env, action_chunk)
+    return with_action_chunk(CalvinReplicaEnv(**kwargs), action_chunk)

@@ -37,3 +37,8 @@ class ActionChunkEnv(gym.Wrapper):
         obs, reward, terminated, truncated, info = base._transition(success, render=base.obs_mode == "rgb")
         info["control_steps"] = executed
         return obs, reward, terminated, truncated, info
+
+
+def with_action_chunk(env: gym.Env, action_chunk: int | None) -> gym.Env:
+    """The env itself (7-D actions) when ``action_chunk`` is None, else its chunk-level wrapper."""
+    return env if action_chunk is None else ActionChunkEnv(env, action_chunk)

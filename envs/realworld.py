@@ -48,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.calvin import EP_LEN, CalvinReplicaEnv
+from envs.calvin import EP_LEN, CalvinReplicaEnv, _choice, observation, render_static
 from envs.language import LANG_DIM, embed_instruction
 from envs.sim import SUBSTEPS, Camera, check_resolution, make_client
 from envs.urdf import UrdfBuilder
@@ -256,12 +256,6 @@ def task_success(bullet, cabinet: Cabinet, robot_uid: int) -> bool:
 
 
 # --- the env --------------------------------------------------------------------------------------------------------
-def _choice(name: str, value, allowed) -> str:
-    if value not in allowed:
-        raise ValueError(f"{name}={value!r}: expected one of {list(allowed)}")
-    return value
-
-
 class RealWorldEnv(gym.Env):
     """One of the two tasks (``task`` in TASKS); see the module docstring."""
 
@@ -378,26 +372,14 @@ class RealWorldEnv(gym.Env):
                 "drawer_opening": self.cabinet.opening()}
 
     def render_static(self) -> np.ndarray:
-        c = STATIC_CAMERA
-        return self.static_camera.render(c["eye"], c["target"], c["up"])
+        return render_static(self.static_camera, STATIC_CAMERA)
 
     def _observation(self, render: bool) -> dict:
-        obs = {
-            "robot_obs": self.robot.observation().astype(np.float32),
-            "scene_obs": self.cabinet.observation().astype(np.float32),
-            "lang": self._lang.copy(),
-        }
-        if render:
-            obs["rgb_static"] = self.render_static()
-            obs["rgb_gripper"] = self.gripper_camera.render(*self.robot.gripper_camera_pose())
-        return obs
+        return observation(self, self.cabinet, render)
 
 
 def make_realworld_env(action_chunk: int | None = None, **kwargs) -> gym.Env:
     """Entry point of ``BlockSlide-v0`` / ``CarRetrieval-v0``: the 7-D env, or the chunk env with ``action_chunk``."""
-    env = RealWorldEnv(**kwargs)
-    if action_chunk is None:
-        return env
-    from envs.chunk import ActionChunkEnv
+    from envs.chunk import with_action_chunk
 
-    return ActionChunkEnv(env, action_chunk)
+    return with_action_chunk(RealWorldEnv(**kwargs), action_chunk)
