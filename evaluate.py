@@ -6,6 +6,11 @@
 
     python evaluate.py --model runs/sft_state_abc/policy.pt --scene D --n-chains 1000 --workers 2
 
+    python evaluate.py --env BlockSlide-v0 --model runs/sft_state_blockslide/policy.pt --trials 100
+
+The real-robot replicas (``--env BlockSlide-v0`` / ``CarRetrieval-v0``) are single-task: ``--trials N`` episodes
+reset with seeds ``--first-seed``, ``--first-seed`` + 1, ..., scored as the success rate (tempo_sb3/trials.py).
+
 Policies: a saved VLAPolicy (``--model PATH``: its observation space picks the env's cameras and resolutions, its
 action space the chunk size; deterministic flow unless ``--stochastic``), ``random`` (uniform actions, seeded per chain; chunk env with 10-step chunks and cameras by default) and
 ``expert`` (the privileged scripted expert ``envs.experts.ScriptedExpert`` on the 7-D env with state observations;
@@ -74,6 +79,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--model", type=Path, default=None, help="a saved VLAPolicy (policy.pt from train.py)")
     parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
+    parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
+                        help="a real-robot replica instead of CALVIN: success over --trials episodes")
+    parser.add_argument("--trials", type=int, default=100, help="--env: episodes, seeds --first-seed, ...")
+    parser.add_argument("--first-seed", type=int, default=0, help="--env: the first trial's reset seed")
     parser.add_argument("--n-chains", type=int, default=1000, help="evaluation chains, from the first (max 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness (reseeded per chain)")
     parser.add_argument("--obs-mode", choices=("rgb", "state"), default=None,
@@ -102,6 +111,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.__dict__.update(settings)
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
+    if args.trials < 1:
+        parser.error(f"--trials must be a positive int, got {args.trials}")
+    if args.env is not None and args.policy == "expert":
+        parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
     if args.workers < 1:
         parser.error(f"--workers must be a positive int, got {args.workers}")
     if args.obs_mode is None:
@@ -117,9 +130,37 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def evaluate_trials(args, chunk: int | None) -> int:
+    """The real-robot replicas: one env, ``--trials`` seeded episodes, a success table."""
+    from tempo_sb3.trials import run_trials, summarize_trials, trials_table
+
+    env = gym.make(args.env, obs_mode=args.obs_mode, action_chunk=chunk, **(getattr(args, "resolutions", None) or {}))
+    try:
+        policy = make_policy(args.policy, args.seed, env, model=args.model, deterministic=not args.stochastic)
+        seeds = range(args.first_seed, args.first_seed + args.trials)
+        summary = summarize_trials(run_trials(env, policy, seeds, progress=not args.no_progress))
+    except ValueError as error:  # e.g. a model built for another env's observations
+        Console(stderr=True).print(f"[red]error:[/red] {error}")
+        return 2
+    finally:
+        env.close()
+    label = args.policy if args.model is None else str(args.model)
+    summary.update(policy=label, env=args.env, seed=args.seed, first_seed=args.first_seed, obs_mode=args.obs_mode,
+                   action_chunk=args.action_chunk)
+    console = Console()
+    console.width = max(console.width, 120)  # the policy's path stays whole (a pipe reports 80 columns)
+    console.print(trials_table({label: summary}, f"{args.env}, trials with seeds {seeds.start}..{seeds.stop - 1}"))
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2))
+        console.print(f"wrote {args.json}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     chunk = None if args.action_chunk == 1 else args.action_chunk
+    if args.env is not None:
+        return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None)),
         functools.partial(make_policy, args.policy, args.seed, model=args.model, deterministic=not args.stochastic),

@@ -27,7 +27,6 @@ import torch as th
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3.common.logger import configure
 
-from envs.chains import CALVIN_TASKS
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
@@ -76,6 +75,33 @@ class SFTConfig:
 
 
 # --- the dataset -----------------------------------------------------------------------------------------------
+def training_instructions(task: str) -> tuple[str, ...]:
+    """The instructions a task is trained with: CALVIN's training paraphrases, or a real-robot task's one."""
+    from envs.realworld import INSTRUCTIONS
+
+    if task in TRAIN_INSTRUCTIONS:
+        return tuple(TRAIN_INSTRUCTIONS[task])
+    if task in INSTRUCTIONS:
+        return (INSTRUCTIONS[task],)
+    raise ValueError(f"recorded task {task!r} is neither a CALVIN task nor a real-robot task")
+
+
+def recording_env_id(directories: Sequence[str | Path]) -> str:
+    """The env id whose spaces the recordings were made in (all folders must agree: one policy serves one env)."""
+    from envs.demos import read_manifest
+
+    ids = set()
+    for directory in directories:
+        if not (Path(directory) / "manifest.json").is_file():
+            raise ValueError(f"demonstration folder {directory} does not exist or has no manifest.json")
+        config = read_manifest(directory)["config"]
+        # CALVIN's scenes share one set of spaces; the real-robot recordings name their env
+        ids.add(config.get("env") or "CalvinReplica-D-v0")
+    if len(ids) > 1:
+        raise ValueError(f"the demonstration folders come from different envs {sorted(ids)}; train one policy per env")
+    return ids.pop()
+
+
 class DemoDataset:
     """All usable frames of one or more recordings, in memory, with their target chunks."""
 
@@ -86,6 +112,7 @@ class DemoDataset:
         columns = {k: [] for k in keys}
         targets, tasks, scenes = [], [], []
         self.n_segments = 0
+        self.task_names: list[str] = []
         for directory in directories:
             if not Path(directory).is_dir():
                 raise ValueError(f"demonstration folder {directory} does not exist")
@@ -101,7 +128,9 @@ class DemoDataset:
                 for k in keys:
                     columns[k].append(seg[k][keep])
                 targets.append(padded[window[keep]].astype(np.float32))
-                tasks.append(np.full(int(keep.sum()), CALVIN_TASKS.index(seg["task"]), np.int16))
+                if seg["task"] not in self.task_names:
+                    self.task_names.append(seg["task"])
+                tasks.append(np.full(int(keep.sum()), self.task_names.index(seg["task"]), np.int16))
                 scenes += [seg["scene"]] * int(keep.sum())
                 self.n_segments += 1
         if not targets:
@@ -110,9 +139,12 @@ class DemoDataset:
         self.actions = np.concatenate(targets)
         self.tasks = np.concatenate(tasks)
         self.scenes = np.array(scenes)
-        # every training paraphrase of every task, embedded once: (n_tasks, n_paraphrases, 384)
-        self.paraphrases = np.stack([np.stack([embed_instruction(s) for s in TRAIN_INSTRUCTIONS[t]])
-                                     for t in CALVIN_TASKS]).astype(np.float32)
+        # every training instruction of every recorded task, embedded once: (n_tasks, n_paraphrases, 384); a task
+        # with fewer paraphrases than the most repeats its own cyclically, so each is drawn about equally often
+        sentences = [training_instructions(t) for t in self.task_names]
+        width = max(map(len, sentences))
+        self.paraphrases = np.stack([np.stack([embed_instruction(group[i % len(group)]) for i in range(width)])
+                                     for group in sentences]).astype(np.float32)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -142,13 +174,13 @@ def make_policy(config: SFTConfig, observation_space, action_space):
     return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **config.policy_kwargs)
 
 
-def replica_spaces(obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64):
+def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64):
     """The chunk env's observation and action spaces (the policy is built for them)."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
 
-    env = gym.make("CalvinReplica-D-v0", obs_mode=obs_mode, action_chunk=chunk,
+    env = gym.make(env_id, obs_mode=obs_mode, action_chunk=chunk,
                    static_resolution=static_resolution, gripper_resolution=gripper_resolution)
     spaces = env.observation_space, env.action_space
     env.close()
@@ -195,9 +227,10 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     th.set_num_threads(config.threads)
     th.manual_seed(config.seed)
 
+    env_id = recording_env_id(config.demos)
     dataset = DemoDataset(config.demos, config.backbone, config.chunk)
-    observation_space, action_space = replica_spaces(
-        config.backbone, config.chunk,
+    observation_space, action_space = env_spaces(
+        env_id, config.backbone, config.chunk,
         *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64))
     policy = make_policy(config, observation_space, action_space)
     features = policy.backbone.raw_features({k: th.as_tensor(v[:200_000]) for k, v in dataset.obs.items()})
@@ -257,6 +290,6 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     logger.close()
     summary = dict(steps=step, final_loss=float(np.mean(losses[-100:])) if losses else None,
                    wall_minutes=(before + time.time() - start) / 60, frames=len(dataset), segments=dataset.n_segments,
-                   policy=str(out / POLICY))
+                   env=env_id, policy=str(out / POLICY))
     (out / "sft_summary.json").write_text(json.dumps(summary, indent=2))
     return summary

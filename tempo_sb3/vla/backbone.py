@@ -21,8 +21,10 @@ from gymnasium import spaces
 from torch import nn
 
 # Orientation entries (Euler angles) wrap at +-pi (the TCP's roll sits right at pi): they enter as sin and cos.
-ROBOT_ANGLES = slice(3, 6)
-SCENE_ANGLES = (slice(9, 12), slice(15, 18), slice(21, 24))
+ROBOT_ANGLES = slice(3, 6)  # TCP Euler, in both arms' robot_obs (Panda 15-D, xArm 14-D)
+# Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, calvin_spec.md) and
+# the real-robot replicas' 7-D (drawer opening, object xyz, object Euler; envs/realworld.py).
+SCENE_ANGLE_LAYOUTS = {24: ((9, 12), (15, 18), (21, 24)), 7: ((4, 7),)}
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
 
 
@@ -39,8 +41,17 @@ def robot_features(robot_obs: th.Tensor) -> th.Tensor:
     return _with_sin_cos(robot_obs, (ROBOT_ANGLES,))
 
 
-def scene_features(scene_obs: th.Tensor) -> th.Tensor:
-    return _with_sin_cos(scene_obs, SCENE_ANGLES)
+def scene_angle_layout(scene_dim: int, layout=None) -> tuple[slice, ...]:
+    """The Euler-angle slices of a ``scene_dim``-D scene_obs: ``layout`` ((start, stop), ...) or the known one."""
+    if layout is None:
+        if scene_dim not in SCENE_ANGLE_LAYOUTS:
+            raise ValueError(f"no known Euler-angle layout for a {scene_dim}-D scene_obs (known sizes "
+                             f"{sorted(SCENE_ANGLE_LAYOUTS)}); pass backbone_kwargs={{'scene_angles': [[start, stop], ...]}}")
+        layout = SCENE_ANGLE_LAYOUTS[scene_dim]
+    slices = tuple(slice(int(a), int(b)) for a, b in layout)
+    if any(not 0 <= s.start < s.stop <= scene_dim for s in slices):
+        raise ValueError(f"scene_angles {list(layout)} do not fit a {scene_dim}-D scene_obs")
+    return slices
 
 
 def _require_keys(observation_space: spaces.Space, keys, name: str) -> None:
@@ -97,12 +108,13 @@ class StateBackbone(nn.Module):
     keys = ("robot_obs", "scene_obs", "lang")
 
     def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, state_tokens: int = 3, hidden: int = 256,
-                 heads: int = 4, layers: int = 1):
+                 heads: int = 4, layers: int = 1, scene_angles=None):
         super().__init__()
         _require_keys(observation_space, self.keys, type(self).__name__)
         self.token_dim, self.n_tokens, self.state_tokens = token_dim, state_tokens + 1, state_tokens
+        self.scene_angles = scene_angle_layout(observation_space["scene_obs"].shape[0], scene_angles)
         robot_dim = observation_space["robot_obs"].shape[0] + 3
-        scene_dim = observation_space["scene_obs"].shape[0] + 3 * len(SCENE_ANGLES)
+        scene_dim = observation_space["scene_obs"].shape[0] + sum(s.stop - s.start for s in self.scene_angles)
         self.normalizer = Normalizer(robot_dim + scene_dim)
         self.state_mlp = nn.Sequential(nn.Linear(robot_dim + scene_dim, hidden), nn.GELU(),
                                        nn.Linear(hidden, state_tokens * token_dim))
@@ -110,7 +122,8 @@ class StateBackbone(nn.Module):
         self.fusion = _TokenFusion(self.n_tokens, token_dim, heads, layers)
 
     def raw_features(self, obs: dict) -> th.Tensor:
-        return th.cat([robot_features(obs["robot_obs"]), scene_features(obs["scene_obs"])], dim=-1)
+        scene = _with_sin_cos(obs["scene_obs"], self.scene_angles)
+        return th.cat([robot_features(obs["robot_obs"]), scene], dim=-1)
 
     def set_normalization(self, mean, std) -> None:
         self.normalizer.set(mean, std)
