@@ -8,6 +8,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
+import yaml
 
 import envs  # noqa: F401
 from tempo_sb3 import TEMPO, VLAPolicy
@@ -30,24 +31,28 @@ def test_there_is_a_config_per_variant():
             "tempo_no_projection_update", "tempo_no_expert_update", "tempo_single_task"} <= names
 
 
-@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
-def test_rl_zoo3_reads_every_config(path, train_module):
+ENTRIES = [(path, env_id) for path in CONFIGS for env_id in yaml.safe_load(path.read_text())]
+
+
+@pytest.mark.parametrize("path,env_id", ENTRIES, ids=[f"{p.stem}-{e}" for p, e in ENTRIES])
+def test_rl_zoo3_reads_every_config(path, env_id, train_module, recording, tmp_path):
     import rl_zoo3
     from rl_zoo3.exp_manager import ExperimentManager
 
     algo = "flower_rl" if path.stem.startswith("flower_rl") else "tempo"
-    train_module.check_config(path, "CalvinReplica-D-v0", algo)
+    train_module.check_config(path, env_id, algo)
     rl_zoo3.ALGOS.update(train_module.rl_algorithms())
-    manager = ExperimentManager(argparse.Namespace(), algo, "CalvinReplica-D-v0", "/tmp/unused",
-                                config=str(path), n_timesteps=0)
+    manager = ExperimentManager(argparse.Namespace(), algo, env_id, "/tmp/unused", config=str(path), n_timesteps=0)
     hyperparams, _ = manager.read_hyperparameters()
     assert hyperparams["policy"] == "VLAPolicy" and hyperparams["n_timesteps"] > 0
     kwargs = {k: v for k, v in hyperparams.items() if k not in train_module.ZOO_KEYS}
+    if "demonstrations" in kwargs:  # the recordings are made on the user's machine; any recording passes the check
+        kwargs["demonstrations"] = str(recording)
     cls = train_module.rl_algorithms()[algo]
-    env = gym.make("CalvinReplica-D-v0", **hyperparams["env_kwargs"])
+    env = gym.make(env_id, **hyperparams["env_kwargs"])
     small = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
-    pretrained = Path("/tmp") / f"zoo_test_policy_{path.stem}.pt"
+    pretrained = tmp_path / "policy.pt"
     small.save(str(pretrained))
     model = cls("VLAPolicy", env, **{**kwargs, "pretrained": str(pretrained), "buffer_size": 100})
     assert model.recipe == hyperparams.get("recipe", "default")
@@ -57,7 +62,9 @@ def test_rl_zoo3_reads_every_config(path, train_module):
 
 def test_unknown_config_keys_are_refused(train_module, tmp_path, capsys):
     bad = tmp_path / "bad.yml"
-    bad.write_text((ROOT / "zoo_configs" / "tempo.yml").read_text() + "  update_rato: '5:1'\n")
+    config = yaml.safe_load((ROOT / "zoo_configs" / "tempo.yml").read_text())
+    config["CalvinReplica-D-v0"]["update_rato"] = "5:1"
+    bad.write_text(yaml.safe_dump(config))
     with pytest.raises(SystemExit):
         train_module.parse_args(["--algo", "tempo", "--conf-file", str(bad)])
     assert "unknown keys for tempo under CalvinReplica-D-v0: ['update_rato']" in capsys.readouterr().err

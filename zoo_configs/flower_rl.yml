@@ -15,3 +15,26 @@ CalvinReplica-D-v0:
   action_noise_std: 0.1
   critic_lr: 0.0003
   recipe: 'default'
+
+# The real-robot replicas, with the same budget and recipe as zoo_configs/tempo.yml's entries.
+BlockSlide-v0: &realworld
+  n_timesteps: 1500
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_blockslide/policy.pt'
+  demonstrations: 'data/blockslide'
+  policy_delay: 2
+  buffer_size: 100000
+  learning_starts: 200
+  batch_size: 64
+  actor_warmup_steps: 400
+  gamma: 0.99
+  tau: 0.005
+  latent_noise: 0.05
+  action_noise_std: 0.1
+  critic_lr: 0.0003
+  recipe: 'default'
+CarRetrieval-v0:
+  <<: *realworld
+  pretrained: 'checkpoints/sft_state_carretrieval/policy.pt'
+  demonstrations: 'data/carretrieval'

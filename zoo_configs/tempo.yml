@@ -19,3 +19,30 @@ CalvinReplica-D-v0:
   action_noise_std: 0.1
   critic_lr: 0.0003
   recipe: 'default'             # critic warm-up, targets clipped to [0, 1], BC anchor, actor grad clip (design.md §3b)
+
+# The real-robot replicas (envs/realworld.py, Fig. 4), CPU-sized: 1500 chunks, actors after 400 critic updates, the
+# 60 recorded demonstrations mixed into replay. Record them and pretrain first (README, "The real-robot tasks").
+BlockSlide-v0: &realworld
+  n_timesteps: 1500
+  policy: 'VLAPolicy'
+  env_kwargs: {obs_mode: state, action_chunk: 10}
+  pretrained: 'checkpoints/sft_state_blockslide/policy.pt'
+  demonstrations: 'data/blockslide'
+  update_ratio: '5:1'
+  n_action_updates: 1
+  n_semantic_updates: 1
+  action_policy_delay: 2
+  buffer_size: 100000
+  learning_starts: 200
+  batch_size: 64
+  actor_warmup_steps: 400
+  gamma: 0.99
+  tau: 0.005
+  latent_noise: 0.05
+  action_noise_std: 0.1
+  critic_lr: 0.0003
+  recipe: 'default'
+CarRetrieval-v0:
+  <<: *realworld
+  pretrained: 'checkpoints/sft_state_carretrieval/policy.pt'
+  demonstrations: 'data/carretrieval'
