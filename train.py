@@ -82,6 +82,12 @@ def run_zoo(args) -> int:
             "--gym-packages", "envs", "--seed", str(args.seed), "--eval-freq", str(args.eval_freq),
             "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.save_freq),
             "--log-folder", str(args.log_folder), "--num-threads", str(args.threads), "--device", "cpu"]
+    if args.eval_freq > 0:
+        # rl-zoo3 2.9 builds the EvalCallback's env from the command line's --env-kwargs only, not from the YAML's
+        # env_kwargs: without this the evaluation env would have other observations than the training env.
+        env_kwargs = check_config(args.conf_file, args.env, args.algo).get("env_kwargs") or {}
+        if env_kwargs:
+            argv += ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in env_kwargs.items())]
     if args.tensorboard_log:
         argv += ["--tensorboard-log", str(args.tensorboard_log)]
     if args.trained_agent:

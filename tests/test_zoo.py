@@ -94,3 +94,22 @@ def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tiny_sf
     # the loops' counters carry on (and both buffers, loaded from replay_buffer.pkl: rl-zoo3 says "Loading replay
     # buffer"; they are not saved again here, see test_tempo for their round trip)
     assert int(continued.action.critic_updates) == 25
+
+
+def test_train_py_evaluates_on_the_training_envs_observations(train_module, tmp_path, monkeypatch):
+    """rl-zoo3 builds the EvalCallback's env from --eval-env-kwargs; train.py passes the YAML's env_kwargs there."""
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    env = gym.make("BlockSlide-v0", obs_mode="state", action_chunk=10)
+    small = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
+                      backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+    env.close()
+    small.save(str(tmp_path / "sft.pt"))
+    assert train_module.main(["--algo", "flower_rl", "--env", "BlockSlide-v0", "--pretrained", str(tmp_path / "sft.pt"),
+                              "-n", "12", "--eval-freq", "6", "--eval-episodes", "1", "-f", str(tmp_path / "logs"),
+                              "--hyperparams", "learning_starts:4", "batch_size:4", "buffer_size:100",
+                              "demonstrations:None"]) == 0
+    from tempo_sb3.fig4 import evaluation_runs, summed_rewards
+
+    (run,) = evaluation_runs(tmp_path / "logs", "flower_rl", "BlockSlide-v0")
+    steps, rewards = summed_rewards(run)
+    assert list(steps) == [6, 12] and rewards.shape == (2,) and set(rewards) <= {0.0, 1.0}
