@@ -1,14 +1,15 @@
 # FlowerRL, the single-loop baseline: one critic Q(h, a), projection and expert trained together.
 #   python train.py --algo flower_rl --env CalvinReplica-D-v0 --conf-file zoo_configs/flower_rl.yml --seed 0
 CalvinReplica-D-v0:
-  n_timesteps: 20000
+  n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
   policy_delay: 2
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
+  actor_warmup_steps: 1000
   gamma: 0.99
   tau: 0.005
   latent_noise: 0.05

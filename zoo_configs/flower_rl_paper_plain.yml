@@ -1,13 +1,13 @@
 # FlowerRL with the paper_plain recipe (no warm-up, target clip, BC anchor or gradient clip).
 CalvinReplica-D-v0:
-  n_timesteps: 20000
+  n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
   policy_delay: 2
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
   gamma: 0.99
   tau: 0.005
   latent_noise: 0.05

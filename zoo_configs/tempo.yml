@@ -1,8 +1,10 @@
 # TEMPO on the CALVIN replica (rl-zoo3 format: keyed by env id). Post-trains a saved VLAPolicy (train.py --algo sft).
 #   python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml --seed 0
 # Keys other than rl-zoo3's (n_timesteps, policy, env_kwargs, ...) are TEMPO's constructor arguments.
+# CPU-sized (the README's measured runs: ~15 min on one core): 4000 chunks, batch 64, actors after 1000 critic
+# updates. The paper's scale is hours here: n_timesteps 20000 and batch_size 256 (--hyperparams overrides them).
 CalvinReplica-D-v0:
-  n_timesteps: 20000            # chunks (one RL step = one 10 x 7 chunk)
+  n_timesteps: 4000             # chunks (one RL step = one 10 x 7 chunk); CPU-sized, see above
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
@@ -12,7 +14,8 @@ CalvinReplica-D-v0:
   action_policy_delay: 2
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
+  actor_warmup_steps: 1000
   gamma: 0.99
   tau: 0.005
   latent_noise: 0.05

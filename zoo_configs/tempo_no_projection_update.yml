@@ -1,6 +1,6 @@
 # Table II: "w/o projection update": the semantic actor never moves (its critic still learns); only pi^a adapts.
 CalvinReplica-D-v0:
-  n_timesteps: 20000
+  n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
@@ -8,4 +8,5 @@ CalvinReplica-D-v0:
   update_projection: false
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
+  actor_warmup_steps: 1000

@@ -1,11 +1,11 @@
 # TEMPO 5:1 exactly as the paper states it: no critic warm-up, no target clip, no BC anchor, no gradient clip.
 CalvinReplica-D-v0:
-  n_timesteps: 20000
+  n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
   update_ratio: '5:1'
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
   recipe: 'paper_plain'

@@ -1,10 +1,11 @@
 # Table III: TEMPO with update ratio rho = 10:1 (otherwise as tempo.yml).
 CalvinReplica-D-v0:
-  n_timesteps: 20000
+  n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
   pretrained: 'checkpoints/sft_state_abc/policy.pt'
   update_ratio: '10:1'
   buffer_size: 100000
   learning_starts: 500
-  batch_size: 256
+  batch_size: 64
+  actor_warmup_steps: 1000
