@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tempo_sb3.plots import pyplot, save_figure
+
 ALGORITHMS = {"tempo": "TEMPO", "flower_rl": "FlowerRL"}
 TASKS = ("BlockSlide-v0", "CarRetrieval-v0")
 
@@ -58,13 +60,8 @@ def seed_mean_std(runs: list[Path], start: float | None = None) -> tuple[np.ndar
 
 
 def plot_curves(log_folder, out, starts: dict[str, float] | None = None, tasks=TASKS) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     starts = starts or {}
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5.2 * len(tasks), 3.6), squeeze=False)
+    fig, axes = pyplot().subplots(1, len(tasks), figsize=(5.2 * len(tasks), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], tasks):
         drawn = 0
         for algo, label in ALGORITHMS.items():
@@ -83,11 +80,7 @@ def plot_curves(log_folder, out, starts: dict[str, float] | None = None, tasks=T
         ax.set_xlabel("training steps (chunks)")
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution: int = 160) -> tuple[list, bool]:
@@ -121,12 +114,7 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
 
 
 def plot_frames(models: dict[str, str], env_id: str, out, seed: int = 0, n_frames: int = 6) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(models), n_frames, figsize=(2.2 * n_frames, 2.4 * len(models)), squeeze=False)
+    fig, axes = pyplot().subplots(len(models), n_frames, figsize=(2.2 * n_frames, 2.4 * len(models)), squeeze=False)
     for row, (label, path) in zip(axes, models.items()):
         frames, success = rollout_frames(path, env_id, seed, n_frames)
         for ax, (chunk, image) in zip(row, frames):
@@ -135,11 +123,7 @@ def plot_frames(models: dict[str, str], env_id: str, out, seed: int = 0, n_frame
             ax.set_title(f"chunk {chunk}", fontsize=9)
         row[0].set_ylabel(f"{label}\n{'success' if success else 'failure'}", fontsize=10)
     fig.suptitle(f"{env_id}, reset seed {seed}")
-    fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=110)
 
 
 def main(argv=None) -> int:

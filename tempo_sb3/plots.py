@@ -51,13 +51,26 @@ def seed_band(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
     return grid, values.mean(0), values.std(0)
 
 
-def plot(runs: dict[str, list[str]], out, window: int = 20, title: str = "Training success") -> Path:
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    return plt
+
+
+def save_figure(fig, out, dpi: int = 120) -> Path:
+    out = Path(out)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    pyplot().close(fig)
+    return out
+
+
+def plot(runs: dict[str, list[str]], out, window: int = 20, title: str = "Training success") -> Path:
+    fig, ax = pyplot().subplots(figsize=(6, 3.6))
     for label, dirs in runs.items():
         grid, mean, std = seed_band([success_curve(*episodes(d), window) for d in dirs])
         ax.plot(grid, mean, label=f"{label} ({len(dirs)} seed{'s' * (len(dirs) > 1)})")
@@ -68,11 +81,7 @@ def plot(runs: dict[str, list[str]], out, window: int = 20, title: str = "Traini
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def main(argv=None) -> int:
