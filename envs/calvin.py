@@ -18,6 +18,7 @@ from gymnasium import spaces
 
 from envs.chains import Chain, initial_scene_obs, make_chains
 from envs.language import LANG_DIM, embed_instruction, instruction_for
+from envs.replica_env import ReplicaEnv
 from envs.robot import Panda
 from envs.scene import SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
@@ -42,8 +43,7 @@ def _choice(name: str, value, allowed) -> str:
     return value
 
 
-class CalvinReplicaEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+class CalvinReplicaEnv(ReplicaEnv):
 
     def __init__(
         self,
@@ -166,21 +166,6 @@ class CalvinReplicaEnv(gym.Env):
         self._steps, self._last_success = 0, False
         return self._observation(render=self.obs_mode == "rgb"), self._step_info()
 
-    def step(self, action):
-        action = self._check_action(action, self.action_space.shape)
-        success = self.control_step(action)
-        return self._transition(success, render=self.obs_mode == "rgb")
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self.render_static()
-        return None
-
-    def close(self):
-        if getattr(self, "p", None) is not None:
-            self.p.disconnect()
-            self.p = None
-
     # --- internals shared with the chunk env -------------------------------------------------------------------
     def control_step(self, action: np.ndarray) -> bool:
         """One 30 Hz step: the action, 8 physics substeps, the lights, then the active subtask's oracle."""
@@ -202,16 +187,6 @@ class CalvinReplicaEnv(gym.Env):
         truncated = not success and self._steps >= EP_LEN
         obs = self._observation(render=render)
         return obs, float(success), bool(success), bool(truncated), self._step_info()
-
-    def _check_action(self, action, shape) -> np.ndarray:
-        array = np.asarray(action)
-        if array.dtype.kind not in "fiu" or array.dtype == np.bool_:
-            raise ValueError(f"action dtype {array.dtype} is not numeric; expected float32 of shape {shape}")
-        if array.shape != shape:
-            raise ValueError(f"action shape {array.shape} does not match the action space shape {shape}")
-        if not np.all(np.isfinite(array)):
-            raise ValueError(f"action contains NaN or infinite values: {array.tolist()}")
-        return array.astype(np.float64)
 
     def _check_options(self, options) -> int | None:
         if options is None:

@@ -48,8 +48,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.calvin import EP_LEN, CalvinReplicaEnv, _choice, observation, render_static
+from envs.calvin import EP_LEN, _choice, observation, render_static
 from envs.language import LANG_DIM, embed_instruction
+from envs.replica_env import ReplicaEnv
 from envs.sim import SUBSTEPS, Camera, check_resolution, make_client
 from envs.urdf import UrdfBuilder
 from envs.xarm import HOME_JOINTS, ROBOT_OBS_DIM, XArm
@@ -256,10 +257,8 @@ def task_success(bullet, cabinet: Cabinet, robot_uid: int) -> bool:
 
 
 # --- the env --------------------------------------------------------------------------------------------------------
-class RealWorldEnv(gym.Env):
-    """One of the two tasks (``task`` in TASKS); see the module docstring."""
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+class RealWorldEnv(ReplicaEnv):
+    """One of the two tasks (``task`` in TASKS); see the module docstring. Step, render and close: ReplicaEnv's."""
 
     def __init__(self, task: str = "block_slide", obs_mode: str = "rgb", static_resolution: int = 64,
                  gripper_resolution: int = 64, render_mode: str | None = None):
@@ -312,24 +311,7 @@ class RealWorldEnv(gym.Env):
         self._steps, self._last_success = 0, False
         return self._observation(render=self.obs_mode == "rgb"), self._info()
 
-    def step(self, action):
-        action = self._check_action(action, self.action_space.shape)
-        success = self.control_step(action)
-        return self._transition(success, render=self.obs_mode == "rgb")
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self.render_static()
-        return None
-
-    def close(self):
-        if getattr(self, "p", None) is not None:
-            self.p.disconnect()
-            self.p = None
-
     # --- internals shared with the chunk env (envs/chunk.py) ---------------------------------------------------
-    _check_action = CalvinReplicaEnv._check_action  # the same validation (dtype, shape, finite) as the CALVIN env
-
     def control_step(self, action: np.ndarray) -> bool:
         """One 30 Hz step: the relative action, 8 physics substeps, then the success predicate."""
         if self.start_opening is None:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 
+from envs.arm import Arm
 from envs.urdf import write_cached_urdf
 
 BASE_POSITION = (-0.34, -0.46, 0.24)
@@ -110,8 +111,14 @@ def wrap_angle(angle):
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
-class Panda:
+class Panda(Arm):
     """One Panda in a PyBullet client ``bullet`` (a ``pybullet_utils.bullet_client.BulletClient``)."""
+
+    arm_force, arm_max_velocity = ARM_FORCE, ARM_MAX_VELOCITY
+    finger_open, finger_max_velocity = FINGER_OPEN, FINGER_MAX_VELOCITY
+    gripper_open_force, gripper_close_force = GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE
+
+    joint_lower, joint_upper = JOINT_LOWER, JOINT_UPPER
 
     def __init__(self, bullet, base_position=BASE_POSITION):
         self.p = bullet
@@ -157,10 +164,6 @@ class Panda:
         self.target_pos, self.target_orn = self.tcp_pose()
         self._command_arm(list(joints))
 
-    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        state = self.p.getLinkState(self.uid, self.tcp_link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(self.p.getEulerFromQuaternion(state[5]))
-
     def observation(self) -> np.ndarray:
         """CALVIN's robot_obs: TCP xyz, TCP Euler, gripper width, 7 arm joints, last gripper action."""
         pos, orn = self.tcp_pose()
@@ -179,26 +182,6 @@ class Panda:
         self.target_pos = np.clip(np.asarray(position, float), WORKSPACE_LOW, WORKSPACE_HIGH)
         self.target_orn = wrap_angle(np.asarray(euler, float))
         self._move_to(self.target_pos, self.target_orn, gripper)
-
-    def _move_to(self, position, euler, gripper) -> None:
-        quat = self.p.getQuaternionFromEuler(euler)
-        solution = self.p.calculateInverseKinematics(
-            self.uid, self.tcp_link, position, quat, restPoses=self._ik_rest, **self._ik_limits
-        )
-        self._command_arm(np.clip(solution[:7], JOINT_LOWER, JOINT_UPPER))
-        self.gripper_action = 1 if gripper > 0 else -1
-        self._command_gripper(self.gripper_action)
-
-    def _command_arm(self, joints) -> None:
-        for j, q in zip(self.arm_joints, joints):
-            self.p.setJointMotorControl2(self.uid, j, self.p.POSITION_CONTROL, targetPosition=float(q),
-                                         force=ARM_FORCE, maxVelocity=ARM_MAX_VELOCITY)
-
-    def _command_gripper(self, action: int) -> None:
-        target, force = (FINGER_OPEN, GRIPPER_OPEN_FORCE) if action > 0 else (0.0, GRIPPER_CLOSE_FORCE)
-        for j in self.finger_joints:
-            self.p.setJointMotorControl2(self.uid, j, self.p.POSITION_CONTROL, targetPosition=target,
-                                         force=force, maxVelocity=FINGER_MAX_VELOCITY)
 
     # --- camera ------------------------------------------------------------------------------------------------
     def gripper_camera_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

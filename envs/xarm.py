@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 
+from envs.arm import Arm
 from envs.robot import MAX_REL_ORN, MAX_REL_POS, _box, _fixed_link, _mesh_aabb, wrap_angle
 from envs.urdf import write_cached_urdf
 
@@ -117,8 +118,12 @@ def light_xarm_urdf() -> Path:
     return write_cached_urdf(_light_xarm_urdf_text(), "xarm6_light", "robots")
 
 
-class XArm:
+class XArm(Arm):
     """One xArm6 + gripper in a PyBullet client ``bullet``, its base at ``base_position`` facing +x."""
+
+    arm_force, arm_max_velocity = ARM_FORCE, ARM_MAX_VELOCITY
+    finger_open, finger_max_velocity = FINGER_OPEN, FINGER_MAX_VELOCITY
+    gripper_open_force, gripper_close_force = GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE
 
     def __init__(self, bullet, base_position=(0.0, 0.0, 0.0)):
         self.p = bullet
@@ -165,10 +170,6 @@ class XArm:
         self.target_pos, self.target_orn = self.tcp_pose()
         self._command_arm(list(joints))
 
-    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        state = self.p.getLinkState(self.uid, self.tcp_link, computeForwardKinematics=True)
-        return np.array(state[4]), np.array(self.p.getEulerFromQuaternion(state[5]))
-
     def gripper_width(self) -> float:
         """The gap between the finger pads (m; 0.085 fully open)."""
         return float(sum(s[0] for s in self.p.getJointStates(self.uid, self.finger_joints)))
@@ -187,26 +188,6 @@ class XArm:
         self.target_pos = np.clip(self.target_pos + action[:3] * MAX_REL_POS, low, high)
         self.target_orn = wrap_angle(self.target_orn + action[3:6] * MAX_REL_ORN)
         self._move_to(self.target_pos, self.target_orn, action[6])
-
-    def _move_to(self, position, euler, gripper) -> None:
-        quat = self.p.getQuaternionFromEuler(euler)
-        solution = self.p.calculateInverseKinematics(
-            self.uid, self.tcp_link, position, quat, restPoses=self._ik_rest, **self._ik_limits
-        )
-        self._command_arm(np.clip(solution[:N_ARM_JOINTS], self.joint_lower, self.joint_upper))
-        self.gripper_action = 1 if gripper > 0 else -1
-        self._command_gripper(self.gripper_action)
-
-    def _command_arm(self, joints) -> None:
-        for j, q in zip(self.arm_joints, joints):
-            self.p.setJointMotorControl2(self.uid, j, self.p.POSITION_CONTROL, targetPosition=float(q),
-                                         force=ARM_FORCE, maxVelocity=ARM_MAX_VELOCITY)
-
-    def _command_gripper(self, action: int) -> None:
-        target, force = (FINGER_OPEN, GRIPPER_OPEN_FORCE) if action > 0 else (0.0, GRIPPER_CLOSE_FORCE)
-        for j in self.finger_joints:
-            self.p.setJointMotorControl2(self.uid, j, self.p.POSITION_CONTROL, targetPosition=target,
-                                         force=force, maxVelocity=FINGER_MAX_VELOCITY)
 
     # --- camera ------------------------------------------------------------------------------------------------
     def gripper_camera_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

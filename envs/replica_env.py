@@ -1,0 +1,40 @@
+"""What every env built like the CALVIN replica shares (envs/calvin.py, envs/realworld.py): the Gymnasium step,
+render and close on one PyBullet client, and the action check the chunk env (envs/chunk.py) reuses.
+
+A subclass provides ``control_step(action) -> success`` (one 30 Hz step), ``_transition(success, render)`` (the
+step's return), ``render_static()`` (the third-person picture), ``obs_mode`` and ``p`` (its PyBullet client).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+
+class ReplicaEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def step(self, action):
+        action = self._check_action(action, self.action_space.shape)
+        success = self.control_step(action)
+        return self._transition(success, render=self.obs_mode == "rgb")
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.render_static()
+        return None
+
+    def close(self):
+        if getattr(self, "p", None) is not None:
+            self.p.disconnect()
+            self.p = None
+
+    def _check_action(self, action, shape) -> np.ndarray:
+        array = np.asarray(action)
+        if array.dtype.kind not in "fiu" or array.dtype == np.bool_:
+            raise ValueError(f"action dtype {array.dtype} is not numeric; expected float32 of shape {shape}")
+        if array.shape != shape:
+            raise ValueError(f"action shape {array.shape} does not match the action space shape {shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"action contains NaN or infinite values: {array.tolist()}")
+        return array.astype(np.float64)
