@@ -44,6 +44,7 @@ def _choice(name: str, value, allowed) -> str:
 
 
 class CalvinReplicaEnv(ReplicaEnv):
+    reset_options = RESET_OPTIONS
 
     def __init__(
         self,
@@ -189,14 +190,7 @@ class CalvinReplicaEnv(ReplicaEnv):
         return obs, float(success), bool(success), bool(truncated), self._step_info()
 
     def _check_options(self, options) -> int | None:
-        if options is None:
-            return None
-        if not isinstance(options, dict):
-            raise ValueError(f"options must be a dict, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; expected keys among {list(RESET_OPTIONS)}")
-        k = options.get("chain")
+        k = self._reset_option(options, "chain")
         if k is None:
             return None
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < N_EVAL_CHAINS:

@@ -260,6 +260,8 @@ def task_success(bullet, cabinet: Cabinet, robot_uid: int) -> bool:
 class RealWorldEnv(ReplicaEnv):
     """One of the two tasks (``task`` in TASKS); see the module docstring. Step, render and close: ReplicaEnv's."""
 
+    reset_options = RESET_OPTIONS
+
     def __init__(self, task: str = "block_slide", obs_mode: str = "rgb", static_resolution: int = 64,
                  gripper_resolution: int = 64, render_mode: str | None = None):
         self.task = _choice("task", task, TASKS)
@@ -332,14 +334,7 @@ class RealWorldEnv(ReplicaEnv):
         return task_success(self.p, self.cabinet, self.robot.uid)
 
     def _check_options(self, options) -> float | None:
-        if options is None:
-            return None
-        if not isinstance(options, dict):
-            raise ValueError(f"options must be a dict, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; expected keys among {list(RESET_OPTIONS)}")
-        x = options.get("drawer_opening")
+        x = self._reset_option(options, "drawer_opening")
         if x is None:
             return None
         if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) or not (

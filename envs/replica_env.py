@@ -13,6 +13,7 @@ import numpy as np
 
 class ReplicaEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
 
     def step(self, action):
         action = self._check_action(action, self.action_space.shape)
@@ -38,3 +39,14 @@ class ReplicaEnv(gym.Env):
         if not np.all(np.isfinite(array)):
             raise ValueError(f"action contains NaN or infinite values: {array.tolist()}")
         return array.astype(np.float64)
+
+    def _reset_option(self, options, key: str):
+        """``options[key]`` (None when absent) after checking ``options`` is a dict of known keys only."""
+        if options is None:
+            return None
+        if not isinstance(options, dict):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(self.reset_options))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; expected keys among {list(self.reset_options)}")
+        return options.get(key)
