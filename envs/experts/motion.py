@@ -72,6 +72,31 @@ def synced_action(env, position, euler, gripper: float, speed: float = 1.0) -> n
 
 
 # --- closed-loop moves -------------------------------------------------------------------------------------------
+class ScriptRunner:
+    """Plays a script, a generator of 7-D actions (``self._script``, made by ``reset()``); once it has run out, it holds
+    the pose with the last gripper command. Subclasses say in ``_stale()`` when the script must be made anew."""
+
+    _script: Iterator[np.ndarray] | None = None
+    _gripper: float = 1.0
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def _stale(self) -> bool:
+        return self._script is None
+
+    def __call__(self, obs=None) -> np.ndarray:
+        if self._stale():
+            self.reset()
+        try:
+            action = next(self._script)
+        except StopIteration:
+            robot = self.env.robot
+            return servo_action(self.env, robot.target_pos, robot.target_orn, self._gripper)
+        self._gripper = float(action[6])
+        return action
+
+
 class Progress:
     """Whether an error is still shrinking: False until it has not dropped by ``min_gain`` below its best for
     ``patience`` checks in a row."""

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from envs.experts import articulated, blocks, cabinet, pick_place
-from envs.experts.motion import rise_clear, servo_action
+from envs.experts.motion import ScriptRunner, rise_clear
 
 SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
 NEEDS_HELD_BLOCK = frozenset({"place_in_slider", "place_in_drawer", "stack_block"})
@@ -21,7 +19,7 @@ def with_prelude(env, task: str):
     yield from SKILLS[task](env)
 
 
-class ScriptedExpert:
+class ScriptedExpert(ScriptRunner):
     """``expert(obs) -> action (7,)`` for the env's current subtask, re-planned at each ``reset()``.
 
     ``env`` is the 7-D CalvinReplica env (wrapped or not). Once a skill has finished, the expert holds its pose.
@@ -38,13 +36,5 @@ class ScriptedExpert:
         self._script = with_prelude(self.env, self._task)
         self._gripper = float(self.env.robot.gripper_action)
 
-    def __call__(self, obs=None) -> np.ndarray:
-        if self._script is None or self._task != self.env.task:
-            self.reset()
-        try:
-            action = next(self._script)
-        except StopIteration:
-            robot = self.env.robot
-            return servo_action(self.env, robot.target_pos, robot.target_orn, self._gripper)
-        self._gripper = float(action[6])
-        return action
+    def _stale(self) -> bool:  # a new instruction (the env moved on to the chain's next subtask) needs a new script
+        return self._script is None or self._task != self.env.task

@@ -31,7 +31,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from envs.experts.motion import servo_action
+from envs.experts.motion import ScriptRunner, servo_action
 from envs.realworld import (BLOCK_SIZE, CAB_FRONT, CAB_TOP, CAR_CABIN, CAR_REST_Z, FITS_OPENING, KNOB_WIDTH,
                             OPENING_RANGE, TARGET_CENTER, knob_grasp_point)
 from envs.robot import wrap_angle
@@ -210,7 +210,7 @@ def retrieve_car(env) -> Actions:
 STAGES = {"block_slide": slide_block, "car_retrieval": retrieve_car}
 
 
-class RealWorldExpert:
+class RealWorldExpert(ScriptRunner):
     """``expert(obs) -> action (7,)`` for a ``BlockSlide-v0`` / ``CarRetrieval-v0`` env (wrapped or not).
 
     ``open_drawer``: "auto" opens the drawer first when its opening is below the task's FITS_OPENING, "never" goes
@@ -237,16 +237,6 @@ class RealWorldExpert:
             yield from open_drawer(self.env)
         yield from STAGES[self.env.task](self.env)
 
-    def __call__(self, obs=None) -> np.ndarray:
-        if self._script is None:
-            self.reset()
-        try:
-            action = next(self._script)
-        except StopIteration:
-            robot = self.env.robot
-            return servo_action(self.env, robot.target_pos, robot.target_orn, self._gripper)
-        self._gripper = float(action[6])
-        return action
 
 
 def run_episode(env, expert: RealWorldExpert, seed: int | None = None, options: dict | None = None) -> dict:
