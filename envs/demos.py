@@ -72,7 +72,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -553,51 +553,65 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
     config = _config(scenes, seed, static_resolution, gripper_resolution, subtasks_per_episode, noise, tasks, demos,
                      skills)
     total = episodes if tasks is None else len(tasks) * demos
+    resolutions = (static_resolution, gripper_resolution)
+    envs_by_scene: dict = {}
 
+    def record_one(i: int) -> tuple[str, Episode]:
+        if tasks is None:
+            scene = scenes[i % len(scenes)]
+        else:
+            task, demo = tasks[i // demos], i % demos
+            scene = scenes[demo % len(scenes)]
+        if scene not in envs_by_scene:
+            env = _make_env(scene, *resolutions)
+            envs_by_scene[scene] = (env, ScriptedExpert(env), TrainStarts(env))
+        env, expert, starts = envs_by_scene[scene]
+        if tasks is None:
+            return scene, record_play_episode(env, expert, starts, scene, i, seed, subtasks_per_episode, noise, skills,
+                                              resolutions)
+        return scene, record_task_demo(env, expert, starts, scene, i, task, demo, demos, seed, noise, skills,
+                                       resolutions)
+
+    try:
+        return record_episodes(out, config, total, record_one, progress)
+    finally:
+        for env, _, _ in envs_by_scene.values():
+            env.close()
+
+
+def resume_recording(out: Path, config: dict, total: int) -> tuple[dict, list[int]]:
+    """The manifest of ``out`` to extend (a recording made with another config is refused) and the episodes of
+    0 .. ``total`` - 1 still to record; leftovers of an interrupted shard write are removed."""
     manifest = {"config": config, "shards": []}
     if (out / MANIFEST).exists():
         old = read_manifest(out)
-        if old.get("config") != config:
-            diff = sorted(k for k in set(config) | set(old.get("config", {}))
-                          if config.get(k) != old.get("config", {}).get(k))
+        old_config = old.get("config", {})
+        if old_config != config:
+            diff = sorted(k for k in set(config) | set(old_config) if config.get(k) != old_config.get(k))
             raise ValueError(f"out={str(out)!r} holds a recording with another config (differs in {diff}); "
                              f"resume with the same arguments or use another folder")
         manifest["shards"] = [e for e in old["shards"] if (out / e["file"]).is_file()]  # a lost shard is re-recorded
     for stale in out.glob(".shard_*.tmp"):  # a shard interrupted while being written
         stale.unlink()
     done = {e["episode"] for e in manifest["shards"]}
-    todo = [i for i in range(total) if i not in done]
+    return manifest, [i for i in range(total) if i not in done]
 
-    resolutions = (static_resolution, gripper_resolution)
-    envs_by_scene: dict = {}
+
+def record_episodes(out: Path, config: dict, total: int, record_one: Callable[[int], tuple[str, Episode]],
+                    progress: bool = True) -> dict:
+    """Record (or resume) episodes 0 .. ``total`` - 1 in ``out``: ``record_one(i)`` gives episode i and the scene
+    it was recorded in; each is written as its shard at once. Returns the manifest."""
+    manifest, todo = resume_recording(out, config, total)
     frames_now, started = 0, time.perf_counter()
-    try:
-        with _progress(disable=not progress) as bar:
-            job = bar.add_task("episodes", total=total, completed=total - len(todo),
-                               frames=sum(e["frames"] for e in manifest["shards"]), fps=0.0)
-            for i in todo:
-                if tasks is None:
-                    scene = scenes[i % len(scenes)]
-                else:
-                    task, demo = tasks[i // demos], i % demos
-                    scene = scenes[demo % len(scenes)]
-                if scene not in envs_by_scene:
-                    env = _make_env(scene, *resolutions)
-                    envs_by_scene[scene] = (env, ScriptedExpert(env), TrainStarts(env))
-                env, expert, starts = envs_by_scene[scene]
-                if tasks is None:
-                    episode = record_play_episode(env, expert, starts, scene, i, seed, subtasks_per_episode, noise,
-                                                  skills, resolutions)
-                else:
-                    episode = record_task_demo(env, expert, starts, scene, i, task, demo, demos, seed, noise, skills,
-                                               resolutions)
-                add_shard(out, manifest, i, scene, episode)
-                frames_now += len(episode)
-                bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
-                           fps=frames_now / (time.perf_counter() - started))
-    finally:
-        for env, _, _ in envs_by_scene.values():
-            env.close()
+    with _progress(disable=not progress) as bar:
+        job = bar.add_task("episodes", total=total, completed=total - len(todo),
+                           frames=sum(e["frames"] for e in manifest["shards"]), fps=0.0)
+        for i in todo:
+            scene, episode = record_one(i)
+            add_shard(out, manifest, i, scene, episode)
+            frames_now += len(episode)
+            bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
+                       fps=frames_now / (time.perf_counter() - started))
     if not todo:  # nothing new: still leave a manifest (e.g. an empty folder's first run with 0 to do)
         _write_manifest(out, manifest)
     return manifest

@@ -35,8 +35,8 @@ import gymnasium as gym
 import numpy as np
 
 from envs.calvin import EP_LEN
-from envs.demos import (MANIFEST, NOISE_STD, Episode, Segment, _Perturbation, _progress, _rng, _stream_seed,
-                        _write_manifest, add_shard, check_out_dir, read_manifest)
+from envs.demos import (NOISE_STD, Episode, Segment, _Perturbation, _rng, _stream_seed, check_out_dir,
+                        record_episodes)
 from envs.sim import check_resolution
 
 FORMAT = 1
@@ -109,39 +109,16 @@ def record(out, env_id: str, demos: int, seed: int = 0, static_resolution: int =
     out = check_out_dir(out)
     config = dict(format=FORMAT, mode="realworld", env=env_id, seed=int(seed), static_resolution=int(static_resolution),
                   gripper_resolution=int(gripper_resolution), noise=float(noise))
-    manifest = {"config": config, "shards": []}
-    if (out / MANIFEST).exists():
-        old = read_manifest(out)
-        old_config = old.get("config", {})
-        if old_config != config:
-            diff = sorted(k for k in set(config) | set(old_config) if config.get(k) != old_config.get(k))
-            raise ValueError(f"out={str(out)!r} holds a recording with another config (differs in {diff}); "
-                             f"resume with the same arguments or use another folder")
-        manifest["shards"] = [e for e in old["shards"] if (out / e["file"]).is_file()]  # a lost shard is re-recorded
-    for stale in out.glob(".shard_*.tmp"):  # a shard interrupted while being written
-        stale.unlink()
-    done = {e["episode"] for e in manifest["shards"]}
-    todo = [i for i in range(demos) if i not in done]
     resolutions = (int(static_resolution), int(gripper_resolution))
     env = gym.make(env_id, obs_mode="rgb", static_resolution=resolutions[0],
                    gripper_resolution=resolutions[1]).unwrapped
     expert = RealWorldExpert(env)
-    frames_now, started = 0, time.perf_counter()
     try:
-        with _progress(disable=not progress) as bar:
-            job = bar.add_task("episodes", total=demos, completed=demos - len(todo),
-                               frames=sum(e["frames"] for e in manifest["shards"]), fps=0.0)
-            for i in todo:
-                episode = record_demo(env, expert, env_id, i, seed, noise, resolutions)
-                add_shard(out, manifest, i, env_id, episode)
-                frames_now += len(episode)
-                bar.update(job, advance=1, frames=sum(e["frames"] for e in manifest["shards"]),
-                           fps=frames_now / (time.perf_counter() - started))
+        return record_episodes(out, config, demos,
+                               lambda i: (env_id, record_demo(env, expert, env_id, i, seed, noise, resolutions)),
+                               progress)
     finally:
         env.close()
-    if not todo:
-        _write_manifest(out, manifest)
-    return manifest
 
 
 def main(argv=None) -> int:
