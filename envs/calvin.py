@@ -44,7 +44,7 @@ def _choice(name: str, value, allowed) -> str:
 
 
 class CalvinReplicaEnv(ReplicaEnv):
-    reset_options = RESET_OPTIONS
+    reset_options, ep_len = RESET_OPTIONS, EP_LEN
 
     def __init__(
         self,
@@ -185,7 +185,7 @@ class CalvinReplicaEnv(ReplicaEnv):
         return self._last_success
 
     def _transition(self, success: bool, render: bool):
-        truncated = not success and self._steps >= EP_LEN
+        truncated = not success and self._steps >= self.ep_len
         obs = self._observation(render=render)
         return obs, float(success), bool(success), bool(truncated), self._step_info()
 

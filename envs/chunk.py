@@ -1,6 +1,7 @@
 """The chunk-level env: one RL step executes a K x 7 action chunk open-loop (FLOWER's 10 x 7 by default).
 
-The oracle is checked after every control step and the chunk stops early on success or at the 360-step limit.
+The oracle is checked after every control step and the chunk stops early on success or at the env's step limit
+(``ep_len``, 360).
 The cameras render once per chunk, for the observation the policy reads, never at the control steps in between.
 """
 
@@ -9,8 +10,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-
-from envs.calvin import EP_LEN
 
 MAX_CHUNK = 360
 
@@ -32,7 +31,7 @@ class ActionChunkEnv(gym.Wrapper):
         for row in chunk:
             success = base.control_step(row)
             executed += 1
-            if success or base._steps >= EP_LEN:
+            if success or base._steps >= base.ep_len:
                 break
         obs, reward, terminated, truncated, info = base._transition(success, render=base.obs_mode == "rgb")
         info["control_steps"] = executed

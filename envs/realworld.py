@@ -260,7 +260,7 @@ def task_success(bullet, cabinet: Cabinet, robot_uid: int) -> bool:
 class RealWorldEnv(ReplicaEnv):
     """One of the two tasks (``task`` in TASKS); see the module docstring. Step, render and close: ReplicaEnv's."""
 
-    reset_options = RESET_OPTIONS
+    reset_options, ep_len = RESET_OPTIONS, EP_LEN  # CALVIN's 360 control steps (12 s at 30 Hz)
 
     def __init__(self, task: str = "block_slide", obs_mode: str = "rgb", static_resolution: int = 64,
                  gripper_resolution: int = 64, render_mode: str | None = None):
@@ -326,7 +326,7 @@ class RealWorldEnv(ReplicaEnv):
         return self._last_success
 
     def _transition(self, success: bool, render: bool):
-        truncated = not success and self._steps >= EP_LEN
+        truncated = not success and self._steps >= self.ep_len
         obs = self._observation(render=render)
         return obs, float(success), bool(success), bool(truncated), self._info()
 

@@ -2,7 +2,8 @@
 render and close on one PyBullet client, and the action check the chunk env (envs/chunk.py) reuses.
 
 A subclass provides ``control_step(action) -> success`` (one 30 Hz step), ``_transition(success, render)`` (the
-step's return), ``render_static()`` (the third-person picture), ``obs_mode`` and ``p`` (its PyBullet client).
+step's return), ``render_static()`` (the third-person picture), ``obs_mode``, ``p`` (its PyBullet client),
+``_steps`` (control steps so far) and ``ep_len``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 class ReplicaEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
+    ep_len: int  # control steps before an instruction is truncated
 
     def step(self, action):
         action = self._check_action(action, self.action_space.shape)
