@@ -80,6 +80,7 @@ class LoopConfig:
     actor_warmup_steps: int = 0  # critic updates before the actor first moves (extension, design.md §3)
     target_clip: tuple[float, float] | None = None  # clamp y to the reward's range (extension)
     bc_alpha: float | None = None  # TD3+BC weighting toward the pretrained module's output (extension)
+    bc_q_floor: float = 1e-6  # lambda = bc_alpha / max(mean|Q|, floor): caps lambda while Q is still ~0 (extension)
     actor_grad_clip: float | None = None  # actor gradient-norm clip, through the Euler steps (extension)
     critic_hidden: tuple[int, ...] = (256, 256)
 
@@ -142,7 +143,7 @@ class TD3Loop(nn.Module):
         q = self.critic.q1_forward(state, output)
         loss, stats = -q.mean(), {"q_policy": q.mean().item()}
         if self.config.bc_alpha is not None:
-            lam = self.config.bc_alpha / q.abs().mean().detach().clamp_min(1e-6)
+            lam = self.config.bc_alpha / q.abs().mean().detach().clamp_min(self.config.bc_q_floor)
             bc = F.mse_loss(output, reference)
             loss = lam * loss + bc
             stats["bc_loss"] = bc.item()

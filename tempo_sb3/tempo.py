@@ -84,7 +84,8 @@ class LatentCollector(OffPolicyAlgorithm):
                  target_noise: float = 0.2, target_noise_clip: float = 0.5, latent_target_noise: float = 0.05,
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
-                 actor_lr: float | None = None, task_set=None, demonstrations=None, demo_fraction: float = 0.25,
+                 actor_lr: float | None = None, bc_q_floor: float = 1e-6, task_set=None, demonstrations=None,
+                 demo_fraction: float = 0.25,
                  drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True):
@@ -100,6 +101,9 @@ class LatentCollector(OffPolicyAlgorithm):
         self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
         self.latent_target_noise, self.latent_target_noise_clip = latent_target_noise, latent_target_noise_clip
         self.critic_lr, self.drift_probe_size = critic_lr, drift_probe_size
+        if isinstance(bc_q_floor, bool) or not isinstance(bc_q_floor, (int, float)) or not bc_q_floor > 0:
+            raise ValueError(f"bc_q_floor must be a number > 0, got {bc_q_floor!r}")
+        self.bc_q_floor = float(bc_q_floor)
         self.task_set = _check_task_set(task_set)
         self.demonstrations = _check_demonstrations(demonstrations)
         if not 0 < demo_fraction < 1:
@@ -151,7 +155,7 @@ class LatentCollector(OffPolicyAlgorithm):
     def _loop_config(self) -> LoopConfig:
         return LoopConfig(gamma=self.gamma, tau=self.tau, critic_lr=self.critic_lr,
                           target_noise=self.target_noise, target_noise_clip=self.target_noise_clip,
-                          **self.recipe_values)
+                          bc_q_floor=self.bc_q_floor, **self.recipe_values)
 
     def _build_loops(self) -> None:
         raise NotImplementedError

@@ -63,6 +63,22 @@ def test_each_actor_step_moves_only_its_module(pretrained):
     assert not changed(parts["backbone"], model.policy.backbone)
 
 
+def test_bc_weight_is_alpha_over_mean_abs_q_floored(pretrained):
+    """lambda = bc_alpha / max(mean|Q|, bc_q_floor): a huge floor leaves the BC term alone in the actor loss."""
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
+    batch = sample_batch(model.buffers["action"], "action", 16, model.z_shape, model.a_shape)
+    loop = model.action
+    _, output, reference = loop.actor_input(batch)
+    q = loop.critic.q1_forward(loop.actor_input(batch)[0], output).detach()
+    bc = th.nn.functional.mse_loss(output, reference).item()
+    for floor in (1e-6, 1.0, 1e9):
+        loop.config.bc_q_floor = floor
+        loss, stats = loop.actor_loss(batch)
+        lam = loop.config.bc_alpha / max(q.abs().mean().item(), floor)
+        assert loss.item() == pytest.approx(-lam * q.mean().item() + bc, rel=1e-4, abs=1e-9)
+    assert loss.item() == pytest.approx(stats["bc_loss"], abs=1e-9)
+
+
 def test_learning_never_changes_the_backbone(pretrained):
     saved = VLAPolicy.load(pretrained)
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
@@ -210,6 +226,7 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(recipe="fancy"), "recipe must be 'default' or 'paper_plain'"),
     (dict(demonstrations="nowhere"), r"demonstrations: \['nowhere'\] are not recordings"),
     (dict(demo_fraction=1.0), r"demo_fraction must be in \(0, 1\), got 1.0"),
+    (dict(bc_q_floor=0), "bc_q_floor must be a number > 0, got 0"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
