@@ -114,7 +114,7 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
 
 
 def plot_frames(models: dict[str, str], env_id: str, out, seed: int = 0, n_frames: int = 6) -> Path:
-    fig, axes = pyplot().subplots(len(models), n_frames, figsize=(2.2 * n_frames, 2.4 * len(models)), squeeze=False)
+    fig, axes = pyplot().subplots(len(models), n_frames, figsize=(2.2 * n_frames, 2.7 * len(models)), squeeze=False)
     for row, (label, path) in zip(axes, models.items()):
         frames, success = rollout_frames(path, env_id, seed, n_frames)
         for ax, (chunk, image) in zip(row, frames):
