@@ -148,7 +148,10 @@ def main(argv=None) -> int:
             for env_id, path in args.start:
                 if env_id not in TASKS:
                     raise ValueError(f"--start {env_id}: expected one of {list(TASKS)}")
-                starts[env_id] = float(json.loads(Path(path).read_text())["summed_reward"])
+                try:
+                    starts[env_id] = float(json.loads(Path(path).read_text())["summed_reward"])
+                except (KeyError, TypeError, json.JSONDecodeError):
+                    raise ValueError(f"--start {path}: not the JSON of evaluate.py --env ... --json") from None
             written = plot_curves(args.log_folder, args.out, starts)
         else:
             if args.frames < 2:

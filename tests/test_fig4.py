@@ -54,6 +54,9 @@ def test_curves_command_writes_a_png(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit):
         fig4.main(["curves", "--log-folder", str(tmp_path / "empty"), "--out", str(out)])
+    start.write_text(json.dumps({"avg_len": 0.2}))  # a CALVIN evaluation, not a trials one
+    with pytest.raises(SystemExit):
+        fig4.main(["curves", "--log-folder", str(tmp_path), "--start", "BlockSlide-v0", str(start), "--out", str(out)])
 
 
 def test_frames_command_draws_one_strip_per_model(tmp_path):
