@@ -59,7 +59,7 @@ def seed_mean_std(runs: list[Path], start: float | None = None) -> tuple[np.ndar
     return steps, mean, std, trials.pop()
 
 
-def plot_curves(log_folder, out, starts: dict[str, float] | None = None, tasks=TASKS) -> Path:
+def plot_curves(log_folder, out, starts: dict[str, float] | None = None, tasks=TASKS, title: str | None = None) -> Path:
     starts = starts or {}
     fig, axes = pyplot().subplots(1, len(tasks), figsize=(5.2 * len(tasks), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], tasks):
@@ -80,6 +80,8 @@ def plot_curves(log_folder, out, starts: dict[str, float] | None = None, tasks=T
         ax.set_xlabel("training steps (chunks)")
         ax.grid(alpha=0.3)
         ax.legend()
+    if title:
+        fig.suptitle(title)
     return save_figure(fig, out)
 
 
@@ -134,6 +136,8 @@ def main(argv=None) -> int:
     curves.add_argument("--log-folder", type=Path, required=True, help="the rl-zoo3 log folder (train.py -f)")
     curves.add_argument("--start", nargs=2, action="append", default=[], metavar=("ENV", "JSON"),
                         help="evaluate.py --env ENV --json output of the pretrained policy, drawn at step 0")
+    curves.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="one axis per task")
+    curves.add_argument("--title", default=None, help="a title over the axes")
     curves.add_argument("--out", type=Path, required=True, help="PNG to write")
     frames = commands.add_parser("frames", help="a strip of third-person frames per model, one episode each")
     frames.add_argument("--model", nargs=2, action="append", required=True, metavar=("LABEL", "PATH"))
@@ -152,7 +156,7 @@ def main(argv=None) -> int:
                     starts[env_id] = float(json.loads(Path(path).read_text())["summed_reward"])
                 except (KeyError, TypeError, json.JSONDecodeError):
                     raise ValueError(f"--start {path}: not the JSON of evaluate.py --env ... --json") from None
-            written = plot_curves(args.log_folder, args.out, starts)
+            written = plot_curves(args.log_folder, args.out, starts, args.tasks, args.title)
         else:
             if args.frames < 2:
                 raise ValueError(f"--frames must be at least 2, got {args.frames}")

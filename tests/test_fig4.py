@@ -52,6 +52,12 @@ def test_curves_command_writes_a_png(tmp_path):
     assert fig4.main(["curves", "--log-folder", str(tmp_path), "--start", "BlockSlide-v0", str(start),
                       "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    only_blocks = tmp_path / "blocks"
+    write_run(only_blocks / "tempo" / "BlockSlide-v0_1", [250], [3])
+    assert fig4.main(["curves", "--log-folder", str(only_blocks), "--tasks", "BlockSlide-v0", "--title", "probe",
+                      "--out", str(out)]) == 0
+    with pytest.raises(SystemExit):  # no CarRetrieval runs there
+        fig4.main(["curves", "--log-folder", str(only_blocks), "--out", str(out)])
     with pytest.raises(SystemExit):
         fig4.main(["curves", "--log-folder", str(tmp_path / "empty"), "--out", str(out)])
     start.write_text(json.dumps({"avg_len": 0.2}))  # a CALVIN evaluation, not a trials one
