@@ -230,6 +230,18 @@ class Episode:
         return out
 
 
+def perturbed_action(noise_plan, perturbed: bool, expert, obs: dict, rng: np.random.Generator) -> np.ndarray:
+    """The action the env executes at a recorded step: during a push the expert is paused (its last gripper
+    command, robot_obs' last entry, is kept); during jitter, noise on the expert's motion; clipped to [-1, 1]."""
+    if perturbed and noise_plan.push:
+        action = np.concatenate([noise_plan.direction, np.zeros(3), [obs["robot_obs"][-1]]])
+    else:
+        action = np.array(expert(obs), dtype=np.float64)
+        if perturbed:
+            action[:6] += rng.normal(0.0, NOISE_STD, 6)
+    return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
 class _Perturbation:
     """Where and how one segment's expert is perturbed (drawn up front, so every segment draws alike)."""
 
@@ -261,13 +273,7 @@ def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
     idle = 0
     for step in range(EP_LEN):
         perturbed = noise_plan.covers(step)
-        if perturbed and noise_plan.push:  # the expert is paused; its last gripper command is kept
-            action = np.concatenate([noise_plan.direction, np.zeros(3), [obs["robot_obs"][14]]])
-        else:
-            action = np.array(expert(obs), dtype=np.float64)
-            if perturbed:
-                action[:6] += rng.normal(0.0, NOISE_STD, 6)
-        action = np.clip(action, -1.0, 1.0).astype(np.float32)  # what the env executes
+        action = perturbed_action(noise_plan, perturbed, expert, obs, rng)
         if episode is not None:
             episode.add(obs, action, perturbed)
         perturbed_any |= perturbed

@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.calvin import EP_LEN
-from envs.demos import (NOISE_STD, Episode, Segment, _Perturbation, _rng, _stream_seed, check_out_dir,
+from envs.demos import (Episode, Segment, _Perturbation, _rng, _stream_seed, check_out_dir, perturbed_action,
                         record_episodes)
 from envs.sim import check_resolution
 
@@ -78,13 +78,7 @@ def record_demo(env, expert, env_id: str, index: int, seed: int, noise: float,
         success = perturbed_any = False
         for step in range(EP_LEN):
             perturbed = noise_plan.covers(step)
-            if perturbed and noise_plan.push:  # the expert is paused; its last gripper command is kept
-                action = np.concatenate([noise_plan.direction, np.zeros(3), [obs["robot_obs"][-1]]])
-            else:
-                action = np.array(expert(obs), dtype=np.float64)
-                if perturbed:
-                    action[:6] += rng.normal(0.0, NOISE_STD, 6)
-            action = np.clip(action, -1.0, 1.0).astype(np.float32)  # what the env executes
+            action = perturbed_action(noise_plan, perturbed, expert, obs, rng)
             episode.add(obs, action, perturbed)
             perturbed_any |= perturbed
             obs, _, terminated, truncated, _ = env.step(action)
