@@ -36,19 +36,19 @@ def evaluation_runs(log_folder, algo: str, env_id: str) -> list[Path]:
     return [run for run in runs if (run / "evaluations.npz").is_file()]
 
 
-def summed_rewards(run: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(timesteps, reward summed over the trials of each evaluation) of one run."""
+def summed_rewards(run: Path) -> tuple[np.ndarray, np.ndarray, int]:
+    """(timesteps, reward summed over the trials of each evaluation, trials per evaluation) of one run."""
     data = np.load(run / "evaluations.npz")
-    return data["timesteps"], data["results"].sum(axis=1)
+    return data["timesteps"], data["results"].sum(axis=1), int(data["results"].shape[1])
 
 
 def seed_mean_std(runs: list[Path], start: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Mean and std over seeds at the evaluation steps all of them reached, the trial count, and step 0 if given."""
     curves = [summed_rewards(run) for run in runs]
-    trials = {int(np.load(run / "evaluations.npz")["results"].shape[1]) for run in runs}
+    trials = {c[2] for c in curves}
     if len(trials) != 1:
         raise ValueError(f"the runs {list(map(str, runs))} evaluated different numbers of trials: {sorted(trials)}")
-    n = min(len(steps) for steps, _ in curves)
+    n = min(len(c[0]) for c in curves)
     steps = curves[0][0][:n]
     if any(not np.array_equal(c[0][:n], steps) for c in curves):
         raise ValueError(f"the runs {list(map(str, runs))} were evaluated at different steps")

@@ -111,5 +111,5 @@ def test_train_py_evaluates_on_the_training_envs_observations(train_module, tmp_
     from tempo_sb3.fig4 import evaluation_runs, summed_rewards
 
     (run,) = evaluation_runs(tmp_path / "logs", "flower_rl", "BlockSlide-v0")
-    steps, rewards = summed_rewards(run)
+    steps, rewards, _ = summed_rewards(run)
     assert list(steps) == [6, 12] and rewards.shape == (2,) and set(rewards) <= {0.0, 1.0}
