@@ -29,10 +29,13 @@ from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.td3_loop import ActionLoop, Batch, JointLoop, LoopConfig, ProjectedExpert, SemanticLoop
 
 # bc_alpha: TD3+BC's 2.5 let both algorithms wreck the SFT policy on the replica within 4000 chunks; 0.02 kept
-# it near its start (README, "Measured: post-training").
-RECIPE_DEFAULTS = dict(actor_warmup_steps=2000, target_clip=(0.0, 1.0), bc_alpha=0.02, actor_grad_clip=1.0,
-                       actor_lr=3e-5)
-PAPER_PLAIN = dict(actor_warmup_steps=0, target_clip=None, bc_alpha=None, actor_grad_clip=None, actor_lr=3e-4)
+# it near its start (README, "Measured: post-training"). bc_q_floor 1.0: TD3+BC's lambda = alpha / mean|Q| is
+# largest while the critic's Q is still ~0, just when the actors start; flooring mean|Q| at the reward's scale
+# stopped the collapse on BlockSlide (README, "Measured: why the policy collapses").
+RECIPE_DEFAULTS = dict(actor_warmup_steps=2000, target_clip=(0.0, 1.0), bc_alpha=0.02, bc_q_floor=1.0,
+                       actor_grad_clip=1.0, actor_lr=3e-5)
+PAPER_PLAIN = dict(actor_warmup_steps=0, target_clip=None, bc_alpha=None, bc_q_floor=1e-6, actor_grad_clip=None,
+                   actor_lr=3e-4)
 
 
 def update_frequencies(n_action: int, n_semantic: int, action_delay: int, semantic_delay: int) -> dict:
@@ -84,7 +87,7 @@ class LatentCollector(OffPolicyAlgorithm):
                  target_noise: float = 0.2, target_noise_clip: float = 0.5, latent_target_noise: float = 0.05,
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
-                 actor_lr: float | None = None, bc_q_floor: float = 1e-6, task_set=None, demonstrations=None,
+                 actor_lr: float | None = None, bc_q_floor: float | None = None, task_set=None, demonstrations=None,
                  demo_fraction: float = 0.25,
                  drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
@@ -93,7 +96,7 @@ class LatentCollector(OffPolicyAlgorithm):
             raise ValueError(f"recipe must be 'default' or 'paper_plain', got {recipe!r}")
         recipe_values = dict(RECIPE_DEFAULTS if recipe == "default" else PAPER_PLAIN)
         given = dict(actor_warmup_steps=actor_warmup_steps, target_clip=target_clip, bc_alpha=bc_alpha,
-                     actor_grad_clip=actor_grad_clip, actor_lr=actor_lr)
+                     bc_q_floor=bc_q_floor, actor_grad_clip=actor_grad_clip, actor_lr=actor_lr)
         recipe_values.update({k: v for k, v in given.items() if v is not None and v != "none"})
         recipe_values.update({k: None for k, v in given.items() if v == "none"})
         self.recipe, self.recipe_values = recipe, recipe_values
@@ -101,9 +104,9 @@ class LatentCollector(OffPolicyAlgorithm):
         self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
         self.latent_target_noise, self.latent_target_noise_clip = latent_target_noise, latent_target_noise_clip
         self.critic_lr, self.drift_probe_size = critic_lr, drift_probe_size
-        if isinstance(bc_q_floor, bool) or not isinstance(bc_q_floor, (int, float)) or not bc_q_floor > 0:
-            raise ValueError(f"bc_q_floor must be a number > 0, got {bc_q_floor!r}")
-        self.bc_q_floor = float(bc_q_floor)
+        floor = recipe_values["bc_q_floor"]
+        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor > 0:
+            raise ValueError(f"bc_q_floor must be a number > 0, got {floor!r}")
         self.task_set = _check_task_set(task_set)
         self.demonstrations = _check_demonstrations(demonstrations)
         if not 0 < demo_fraction < 1:
@@ -155,7 +158,7 @@ class LatentCollector(OffPolicyAlgorithm):
     def _loop_config(self) -> LoopConfig:
         return LoopConfig(gamma=self.gamma, tau=self.tau, critic_lr=self.critic_lr,
                           target_noise=self.target_noise, target_noise_clip=self.target_noise_clip,
-                          bc_q_floor=self.bc_q_floor, **self.recipe_values)
+                          **self.recipe_values)
 
     def _build_loops(self) -> None:
         raise NotImplementedError

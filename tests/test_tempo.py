@@ -79,6 +79,19 @@ def test_bc_weight_is_alpha_over_mean_abs_q_floored(pretrained):
     assert loss.item() == pytest.approx(stats["bc_loss"], abs=1e-9)
 
 
+@pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
+def test_recipe_sets_every_loop_and_a_given_value_wins(pretrained, algo):
+    """recipe='default' floors mean|Q| at 1.0 in the BC weight; paper_plain has no BC anchor; bc_q_floor overrides."""
+    loops = lambda model: [getattr(model, name).config for name in model.loop_names]  # noqa: E731
+    default = algo("VLAPolicy", make_env(), pretrained=pretrained, **FAST)
+    assert [(c.bc_alpha, c.bc_q_floor, c.target_clip) for c in loops(default)] == \
+        [(0.02, 1.0, (0.0, 1.0))] * len(default.loop_names)
+    plain = algo("VLAPolicy", make_env(), pretrained=pretrained, recipe="paper_plain", **FAST)
+    assert all(c.bc_alpha is None and c.target_clip is None and c.actor_grad_clip is None for c in loops(plain))
+    given = algo("VLAPolicy", make_env(), pretrained=pretrained, bc_q_floor=1e-6, bc_alpha="none", **FAST)
+    assert all(c.bc_q_floor == 1e-6 and c.bc_alpha is None and c.target_clip == (0.0, 1.0) for c in loops(given))
+
+
 def test_learning_never_changes_the_backbone(pretrained):
     saved = VLAPolicy.load(pretrained)
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
