@@ -98,12 +98,12 @@ IDLE_ACTION = 1e-3
 
 
 # --- seeding and start states --------------------------------------------------------------------------------------
-def _rng(*key: int) -> np.random.Generator:
+def keyed_rng(*key: int) -> np.random.Generator:
     """The recorder's own draws (tasks, paraphrases, noise) for an integer key, e.g. (seed, 0, episode)."""
     return np.random.default_rng(np.random.SeedSequence([int(k) for k in key]))
 
 
-def _stream_seed(*key: int) -> int:
+def stream_seed(*key: int) -> int:
     """A stream's identifier: the integer that seeds its chain blocks (``env.reset(seed=...)``)."""
     return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
 
@@ -137,7 +137,7 @@ class TrainStarts:
         block, position = divmod(int(index), TRAIN_BLOCK)
         with _cameras_off(self.env):
             if self.at is None or self.at[:2] != (stream, block) or self.at[2] > position:
-                self.env.reset(seed=_stream_seed(stream, block))
+                self.env.reset(seed=stream_seed(stream, block))
                 self.at = (stream, block, 0)
             while self.at[2] < position:
                 self.env.reset()
@@ -242,7 +242,7 @@ def perturbed_action(noise_plan, perturbed: bool, expert, obs: dict, rng: np.ran
     return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
-class _Perturbation:
+class Perturbation:
     """Where and how one segment's expert is perturbed (drawn up front, so every segment draws alike)."""
 
     def __init__(self, rng: np.random.Generator, probability: float):
@@ -267,7 +267,7 @@ def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
     obs, _ = env.start_task(task, instruction_for(task, split="train", rng=rng))
     start_info = env.get_info()
     expert.reset()
-    noise_plan = _Perturbation(rng, noise)
+    noise_plan = Perturbation(rng, noise)
     start = len(episode) if episode is not None else 0
     success = perturbed_any = False
     idle = 0
@@ -298,7 +298,7 @@ def record_play_episode(env, expert, starts: TrainStarts, scene: str, index: int
                         noise: float, skills, resolutions: tuple[int, int]) -> Episode:
     """Play episode ``index``: training chain ``index``'s start state, then up to ``subtasks`` random feasible
     subtasks."""
-    rng, stream = _rng(seed, 0, index), _stream_seed(seed, 0)
+    rng, stream = keyed_rng(seed, 0, index), stream_seed(seed, 0)
     state = starts.goto(stream, index)
     episode = Episode(scene, index, (stream, index), dict(state), *resolutions)
     episode.end_reason = "subtasks"
@@ -351,9 +351,9 @@ def record_task_demo(env, expert, starts: TrainStarts, scene: str, index: int, t
     """One successful demonstration of ``task``: prerequisites run unrecorded, then the recorded target segment.
     Attempt a starts from chain ``demo + a * demos`` of the task's stream."""
     task_id = CHAIN_TASK_NAMES.index(task)
-    stream = _stream_seed(seed, 1, task_id)
+    stream = stream_seed(seed, 1, task_id)
     for attempt in range(MAX_ATTEMPTS):
-        rng, start = _rng(seed, 1, task_id, demo, attempt), demo + attempt * demos
+        rng, start = keyed_rng(seed, 1, task_id, demo, attempt), demo + attempt * demos
         state = starts.goto(stream, start)
         paths = prerequisite_paths(state, task, skills)
         if not paths:

@@ -8,7 +8,7 @@ The paper collects 60 human demonstrations per real-world task; these are the sc
 the set mixes episodes that open the drawer first with episodes that go straight for the object, in the
 proportion the start distribution gives.
 
-Noise injection is envs/demos.py's (its ``_Perturbation``): with probability ``--noise`` per demonstration, at a
+Noise injection is envs/demos.py's (its ``Perturbation``): with probability ``--noise`` per demonstration, at a
 random step in [0, 60) the expert is perturbed for 5-15 steps, by Gaussian noise (std 0.5) on its 6 arm
 dimensions or by a random push (the expert paused); the gripper command is never perturbed. The expert re-reads the
 state every step, so it corrects. A failed attempt is discarded and the demonstration retried from another start:
@@ -35,8 +35,8 @@ import gymnasium as gym
 import numpy as np
 
 from envs.calvin import EP_LEN
-from envs.demos import (Episode, Segment, _Perturbation, _rng, _stream_seed, check_out_dir, perturbed_action,
-                        record_episodes)
+from envs.demos import (Episode, Perturbation, Segment, check_out_dir, keyed_rng, perturbed_action, record_episodes,
+                        stream_seed)
 from envs.sim import check_resolution
 
 FORMAT = 1
@@ -68,13 +68,13 @@ def record_demo(env, expert, env_id: str, index: int, seed: int, noise: float,
                 resolutions: tuple[int, int]) -> Episode:
     """Demonstration ``index``: the first successful attempt of the (perturbed) expert. ``env`` is unwrapped."""
     for attempt in range(MAX_ATTEMPTS):
-        rng, reset_seed = _rng(KEY, seed, index, attempt), _stream_seed(KEY, seed, index, attempt)
+        rng, reset_seed = keyed_rng(KEY, seed, index, attempt), stream_seed(KEY, seed, index, attempt)
         obs, info = env.reset(seed=reset_seed)
         expert.reset()
         episode = Episode(env_id, index, (reset_seed, attempt),
                           {"drawer_opening": round(info["start_opening"], 6), "opens_drawer": expert.opens_drawer},
                           *resolutions)
-        noise_plan = _Perturbation(rng, noise)
+        noise_plan = Perturbation(rng, noise)
         success = perturbed_any = False
         for step in range(EP_LEN):
             perturbed = noise_plan.covers(step)

@@ -1,0 +1,130 @@
+"""Seeds side by side: CALVIN evaluation JSONs (``evaluate.py --json``) grouped by policy, mean ± std over seeds.
+
+    python -m tempo_sb3.compare --group SFT runs/eval_sft_d1000.json \\
+        --group "TEMPO 5:1" runs/table5/eval_default_tempo_s*.json \\
+        --group FlowerRL runs/table5/eval_default_flower_rl_s*.json --markdown
+
+Per group: SR1-SR5 averaged over its runs; Avg. Len. as mean ± std over the runs (population std, as the README's
+other tables), each run's own value; and the standard error of one run's Avg. Len. from its chains' scores
+(SR_k - SR_{k+1} is the share of chains scoring exactly k), which says how much of a gap between runs is chain noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from tempo_sb3.evaluation import CHAIN_LENGTH
+
+
+def load_summary(path) -> dict:
+    """One ``evaluate.py --json`` file, checked to be a CALVIN chain evaluation."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"evaluation file {path} does not exist")
+    try:
+        summary = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is not JSON ({error})") from error
+    if not isinstance(summary, dict) or not {"n_chains", "avg_len", "sr"} <= set(summary) \
+            or len(summary["sr"]) != CHAIN_LENGTH:
+        raise ValueError(f"{path} is not a CALVIN chain evaluation (expected n_chains, avg_len and {CHAIN_LENGTH} "
+                         f"sr values, as evaluate.py --json writes)")
+    return summary
+
+
+def score_shares(sr) -> np.ndarray:
+    """The share of chains scoring exactly 0, 1, ..., 5 from SR1-SR5."""
+    at_least = np.array([1.0, *sr, 0.0])
+    return at_least[:-1] - at_least[1:]
+
+
+def avg_len_standard_error(summary: dict) -> float:
+    """s.e. of Avg. Len. over the run's chains: sqrt(Var(score) / n_chains)."""
+    shares, scores = score_shares(summary["sr"]), np.arange(CHAIN_LENGTH + 1)
+    mean = float(shares @ scores)
+    variance = max(float(shares @ scores**2) - mean**2, 0.0)
+    return math.sqrt(variance / summary["n_chains"])
+
+
+def group_row(name: str, summaries: list[dict]) -> dict:
+    lengths = np.array([s["avg_len"] for s in summaries])
+    return dict(name=name, runs=len(summaries), n_chains=summaries[0]["n_chains"],
+                sr=np.mean([s["sr"] for s in summaries], axis=0).tolist(),
+                avg_len=float(lengths.mean()), avg_len_std=float(lengths.std()), avg_lens=lengths.tolist(),
+                run_standard_error=float(np.mean([avg_len_standard_error(s) for s in summaries])))
+
+
+def compare(groups: list[tuple[str, list]]) -> list[dict]:
+    """``[(name, [json paths])]`` -> one row per group; every run must have the same number of chains."""
+    loaded = [(name, [(Path(p), load_summary(p)) for p in paths]) for name, paths in groups]
+    counts = {str(path): s["n_chains"] for _, runs in loaded for path, s in runs}
+    if len(set(counts.values())) > 1:
+        raise ValueError(f"runs evaluated on different numbers of chains cannot be compared: {counts}")
+    return [group_row(name, [s for _, s in runs]) for name, runs in loaded]
+
+
+def _cells(row: dict) -> list[str]:
+    spread = f" ± {row['avg_len_std']:.3f}" if row["runs"] > 1 else ""
+    each = ", ".join(f"{x:.3f}" for x in row["avg_lens"])
+    return ([str(row["runs"])] + [f"{100 * s:.1f}%" for s in row["sr"]]
+            + [f"{row['avg_len']:.3f}{spread}", each, f"{row['run_standard_error']:.3f}"])
+
+
+HEADERS = ["runs", *(f"SR{k}" for k in range(1, CHAIN_LENGTH + 1)), "Avg. Len.", "each run", "s.e. of one run"]
+
+
+def rich_table(rows: list[dict]) -> Table:
+    table = Table(title=f"CALVIN long-horizon evaluation ({rows[0]['n_chains']} chains per run)")
+    table.add_column("policy")
+    for header in HEADERS:
+        table.add_column(header, justify="right", style="bold" if header == "Avg. Len." else None)
+    for row in rows:
+        table.add_row(row["name"], *_cells(row))
+    return table
+
+
+def markdown_table(rows: list[dict]) -> str:
+    lines = ["| policy | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+    lines += ["| " + " | ".join([row["name"], *_cells(row)]) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    parser.add_argument("--group", nargs="+", action="append", required=True, metavar=("NAME", "JSON"),
+                        help="a row: its name, then one evaluate.py --json file per seed")
+    parser.add_argument("--markdown", action="store_true", help="print a Markdown table (for the README)")
+    parser.add_argument("--json", type=Path, default=None, help="write the rows here")
+    args = parser.parse_args(argv)
+    for group in args.group:
+        if len(group) < 2:
+            parser.error(f"--group {group[0]}: give the name, then at least one evaluation JSON")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        rows = compare([(group[0], group[1:]) for group in args.group])
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    Console().print(rich_table(rows))
+    if args.markdown:
+        print(markdown_table(rows))
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""Seeds side by side (tempo_sb3/compare.py) on hand-made evaluation results."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tempo_sb3.compare import avg_len_standard_error, compare, main, markdown_table
+from tempo_sb3.evaluation import ChainResult, summarize
+
+
+def evaluation_file(tmp_path, name, scores):
+    results = [ChainResult(i, ("open_drawer",) * 5, s) for i, s in enumerate(scores)]
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(summarize(results)))
+    return path
+
+
+def test_standard_error_from_the_sr_columns_equals_the_chains_own():
+    scores = [0, 0, 1, 2, 5, 0, 3, 1, 0, 0]
+    summary = summarize([ChainResult(i, ("open_drawer",) * 5, s) for i, s in enumerate(scores)])
+    assert avg_len_standard_error(summary) == pytest.approx(np.std(scores) / np.sqrt(len(scores)))
+
+
+def test_groups_average_over_seeds(tmp_path):
+    a = evaluation_file(tmp_path, "a", [0, 1, 1, 0])  # 0.5
+    b = evaluation_file(tmp_path, "b", [2, 0, 0, 0])  # 0.5
+    c = evaluation_file(tmp_path, "c", [3, 1, 0, 0])  # 1.0
+    sft, tempo = compare([("SFT", [a]), ("TEMPO", [b, c])])
+    assert (sft["runs"], sft["avg_len"], sft["avg_len_std"]) == (1, 0.5, 0.0)
+    assert tempo["avg_len"] == pytest.approx(0.75) and tempo["avg_len_std"] == pytest.approx(0.25)
+    assert tempo["avg_lens"] == [0.5, 1.0]
+    assert tempo["sr"] == pytest.approx([0.375, 0.25, 0.125, 0.0, 0.0])
+    table = markdown_table([sft, tempo])
+    assert "| TEMPO | 2 | 37.5% | 25.0% | 12.5% | 0.0% | 0.0% | 0.750 ± 0.250 | 0.500, 1.000 |" in table
+    assert "| SFT | 1 | 50.0% | 0.0% | 0.0% | 0.0% | 0.0% | 0.500 | 0.500 |" in table
+
+
+def test_runs_on_different_chain_counts_are_refused(tmp_path):
+    a = evaluation_file(tmp_path, "a", [0, 1])
+    b = evaluation_file(tmp_path, "b", [0, 1, 2])
+    with pytest.raises(ValueError, match="different numbers of chains"):
+        compare([("A", [a]), ("B", [b])])
+
+
+def test_bad_files_give_one_clear_error(tmp_path, capsys):
+    other = tmp_path / "trials.json"
+    other.write_text(json.dumps({"trials": 20, "success_rate": 0.5}))
+    assert main(["--group", "X", str(tmp_path / "missing.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["--group", "X", str(other)]) == 2
+    assert "is not a CALVIN chain evaluation" in capsys.readouterr().err
+
+
+def test_cli_writes_the_rows(tmp_path):
+    a = evaluation_file(tmp_path, "a", [0, 1, 1, 0])
+    out = tmp_path / "rows.json"
+    assert main(["--group", "SFT", str(a), "--markdown", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())[0]["avg_len"] == 0.5
+    with pytest.raises(SystemExit):
+        main(["--group", "lonely"])
