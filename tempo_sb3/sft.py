@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import torch as th
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 
@@ -212,6 +212,31 @@ def _save_checkpoint(path: Path, policy, ema, step: int, elapsed: float, rng: np
     tmp.replace(path)  # atomic: an interrupted save never leaves a broken checkpoint
 
 
+def _progress_rows_up_to(path: Path, step: int) -> list[str]:
+    """The header and rows of an earlier run's progress.csv logged at or before ``step`` (the checkpoint it
+    resumes from; rows logged after it are trained again). Empty for a fresh run."""
+    if step == 0 or not path.is_file():
+        return []
+    lines = path.read_text().splitlines()
+    if not lines:
+        return []
+    header = lines[0].split(",")
+    if "sft/step" not in header:  # written before the step column existed: keep it all
+        return lines
+    column = header.index("sft/step")
+    return [lines[0], *(line for line in lines[1:] if int(line.split(",")[column]) <= step)]
+
+
+def _restore_progress_rows(logger, rows: list[str]) -> None:
+    """SB3's CSV writer truncates progress.csv when it opens: write the resumed run's earlier rows back first."""
+    if not rows:
+        return
+    csv = next(f for f in logger.output_formats if isinstance(f, CSVOutputFormat))
+    csv.keys = rows[0].split(",")
+    csv.file.write("\n".join(rows) + "\n")
+    csv.file.flush()
+
+
 def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     """Run (or resume) SFT; returns a summary (steps, final loss, wall time, dataset size)."""
     config.validate()
@@ -249,7 +274,9 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
         rng.bit_generator.state = state["numpy_rng"]
         generator.set_state(state["torch_rng"])
         th.set_rng_state(state["global_torch_rng"])
+    earlier_rows = _progress_rows_up_to(out / "tb" / "progress.csv", step)
     logger = configure(str(out / "tb"), ["tensorboard", "csv"])
+    _restore_progress_rows(logger, earlier_rows)
 
     policy.set_training_mode(True)
     start, losses = time.time(), []
@@ -281,6 +308,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
             if step % config.log_every == 0:
                 logger.record("sft/flow_loss", float(np.mean(losses[-config.log_every:])))
                 logger.record("sft/learning_rate", _learning_rate(config, step))
+                logger.record("sft/step", step)
                 logger.dump(step)
             if step % config.save_every == 0:
                 _save_checkpoint(checkpoint, policy, ema, step, before + time.time() - start, rng, generator)

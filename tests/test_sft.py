@@ -66,6 +66,8 @@ def test_interrupted_sft_resumes_to_the_same_weights(recording, tmp_path):
     b = VLAPolicy.load(str(tmp_path / "resumed" / "policy.pt")).state_dict()
     for key in a:
         th.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    logs = [(tmp_path / run / "tb" / "progress.csv").read_text() for run in ("straight", "resumed")]
+    assert logs[0] == logs[1] and logs[0].count("\n") == 1 + 40 // 10  # the resume kept the rows before it
 
 
 def test_sft_refuses_bad_settings(recording, tmp_path):
