@@ -82,6 +82,9 @@ class LoopConfig:
     bc_alpha: float | None = None  # TD3+BC weighting toward the pretrained module's output (extension)
     bc_q_floor: float = 1e-6  # lambda = bc_alpha / max(mean|Q|, floor): caps lambda while Q is still ~0 (extension)
     actor_grad_clip: float | None = None  # actor gradient-norm clip, through the Euler steps (extension)
+    # Adam's eps for the actors (torch's 1e-8 by default). Much larger than sqrt(v), the step becomes lr / eps x the
+    # gradient (SGD-like): a tiny steady gradient then makes a tiny step, not a full lr-sized one (extension)
+    actor_adam_eps: float = 1e-8
     critic_hidden: tuple[int, ...] = (256, 256)
 
 
@@ -102,7 +105,7 @@ class TD3Loop(nn.Module):
         self.critic = TwinCritic(state_dim, action_dim, config.critic_hidden)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.critic_optimizer = th.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
-        self.actor_optimizer = th.optim.Adam(actor.parameters(), lr=config.actor_lr)
+        self.actor_optimizer = th.optim.Adam(actor.parameters(), lr=config.actor_lr, eps=config.actor_adam_eps)
         self.register_buffer("critic_updates", th.zeros((), dtype=th.long))
         self.register_buffer("actor_updates", th.zeros((), dtype=th.long))
 

@@ -87,8 +87,8 @@ class LatentCollector(OffPolicyAlgorithm):
                  target_noise: float = 0.2, target_noise_clip: float = 0.5, latent_target_noise: float = 0.05,
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
-                 actor_lr: float | None = None, bc_q_floor: float | None = None, task_set=None, demonstrations=None,
-                 demo_fraction: float = 0.25,
+                 actor_lr: float | None = None, bc_q_floor: float | None = None, actor_adam_eps: float = 1e-8, task_set=None,
+                 demonstrations=None, demo_fraction: float = 0.25,
                  drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True):
@@ -107,6 +107,9 @@ class LatentCollector(OffPolicyAlgorithm):
         floor = recipe_values["bc_q_floor"]
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor > 0:
             raise ValueError(f"bc_q_floor must be a number > 0, got {floor!r}")
+        if isinstance(actor_adam_eps, bool) or not isinstance(actor_adam_eps, (int, float)) or not actor_adam_eps > 0:
+            raise ValueError(f"actor_adam_eps must be a number > 0, got {actor_adam_eps!r}")
+        self.actor_adam_eps = float(actor_adam_eps)
         self.task_set = _check_task_set(task_set)
         self.demonstrations = _check_demonstrations(demonstrations)
         if not 0 < demo_fraction < 1:
@@ -158,7 +161,7 @@ class LatentCollector(OffPolicyAlgorithm):
     def _loop_config(self) -> LoopConfig:
         return LoopConfig(gamma=self.gamma, tau=self.tau, critic_lr=self.critic_lr,
                           target_noise=self.target_noise, target_noise_clip=self.target_noise_clip,
-                          **self.recipe_values)
+                          actor_adam_eps=self.actor_adam_eps, **self.recipe_values)
 
     def _build_loops(self) -> None:
         raise NotImplementedError

@@ -90,6 +90,9 @@ def test_recipe_sets_every_loop_and_a_given_value_wins(pretrained, algo):
     assert all(c.bc_alpha is None and c.target_clip is None and c.actor_grad_clip is None for c in loops(plain))
     given = algo("VLAPolicy", make_env(), pretrained=pretrained, bc_q_floor=1e-6, bc_alpha="none", **FAST)
     assert all(c.bc_q_floor == 1e-6 and c.bc_alpha is None and c.target_clip == (0.0, 1.0) for c in loops(given))
+    eps = algo("VLAPolicy", make_env(), pretrained=pretrained, actor_adam_eps=1e-3, **FAST)
+    assert [getattr(eps, name).actor_optimizer.defaults["eps"] for name in eps.loop_names] == [1e-3] * len(loops(eps))
+    assert all(getattr(eps, name).critic_optimizer.defaults["eps"] == 1e-8 for name in eps.loop_names)
 
 
 def test_learning_never_changes_the_backbone(pretrained):
@@ -240,6 +243,7 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(demonstrations="nowhere"), r"demonstrations: \['nowhere'\] are not recordings"),
     (dict(demo_fraction=1.0), r"demo_fraction must be in \(0, 1\), got 1.0"),
     (dict(bc_q_floor=0), "bc_q_floor must be a number > 0, got 0"),
+    (dict(actor_adam_eps=-1.0), "actor_adam_eps must be a number > 0, got -1.0"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
