@@ -38,7 +38,8 @@ ENV_ID = "CalvinReplica-D-v0"
 DEFAULT_SFT = ROOT / "checkpoints" / "sft_state_abc" / "policy.pt"
 # A short run must let the actors move within it: fewer collection steps before learning and a shorter critic
 # warm-up than the full recipe's, and a smaller batch (each update runs the flow expert's Euler steps). Measured
-# (README): with a warm-up of 300 or of 600 critic updates, the 1000-chunk run falls from Avg. Len. 0.24 to 0.02.
+# (README): with bc_q_floor 1e-6 the 1000-chunk run fell from Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the
+# default floor 1.0 it ends at 0.23.
 DEMO_SETTINGS = dict(learning_starts=200, actor_warmup_steps=600, batch_size=64)
 
 
