@@ -87,9 +87,8 @@ class LatentCollector(OffPolicyAlgorithm):
                  target_noise: float = 0.2, target_noise_clip: float = 0.5, latent_target_noise: float = 0.05,
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
-                 actor_lr: float | None = None, bc_q_floor: float | None = None, actor_adam_eps: float = 1e-8, task_set=None,
-                 demonstrations=None, demo_fraction: float = 0.25,
-                 drift_probe_size: int = 256,
+                 actor_lr: float | None = None, bc_q_floor: float | None = None, actor_adam_eps: float = 1e-8,
+                 task_set=None, demonstrations=None, demo_fraction: float = 0.25, drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True):
         if recipe not in ("default", "paper_plain"):
