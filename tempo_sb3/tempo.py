@@ -103,12 +103,8 @@ class LatentCollector(OffPolicyAlgorithm):
         self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
         self.latent_target_noise, self.latent_target_noise_clip = latent_target_noise, latent_target_noise_clip
         self.critic_lr, self.drift_probe_size = critic_lr, drift_probe_size
-        floor = recipe_values["bc_q_floor"]
-        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor > 0:
-            raise ValueError(f"bc_q_floor must be a number > 0, got {floor!r}")
-        if isinstance(actor_adam_eps, bool) or not isinstance(actor_adam_eps, (int, float)) or not actor_adam_eps > 0:
-            raise ValueError(f"actor_adam_eps must be a number > 0, got {actor_adam_eps!r}")
-        self.actor_adam_eps = float(actor_adam_eps)
+        _check_positive_number("bc_q_floor", recipe_values["bc_q_floor"])
+        self.actor_adam_eps = _check_positive_number("actor_adam_eps", actor_adam_eps)
         self.task_set = _check_task_set(task_set)
         self.demonstrations = _check_demonstrations(demonstrations)
         if not 0 < demo_fraction < 1:
@@ -351,6 +347,12 @@ class TEMPO(LatentCollector):
     def learn(self, total_timesteps: int, callback=None, log_interval: int = 4, tb_log_name: str = "TEMPO",
               reset_num_timesteps: bool = True, progress_bar: bool = False):
         return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+
+def _check_positive_number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    return float(value)
 
 
 def _check_task_set(task_set):
