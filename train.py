@@ -70,6 +70,25 @@ def check_overrides(overrides, algo: str) -> None:
             raise ValueError(f"--hyperparams {item!r}: expected KEY:VALUE with KEY one of {algo}'s settings")
 
 
+def reserve_run_id(log_path: str, env_name) -> int:
+    """Claim the next ``ENV_N`` run folder under ``log_path`` atomically and return N - 1 (what rl-zoo3 adds 1 to).
+
+    rl-zoo3 picks N as the highest existing N plus one and creates the folder later, so two runs started into one
+    ``--log-folder`` within a second took the same N and overwrote each other's model and evaluations. Here N's
+    folder is made with ``mkdir``, which only one process can win; a loser tries N + 1.
+    """
+    from rl_zoo3.utils import get_latest_run_id
+
+    run_id = get_latest_run_id(log_path, env_name) + 1
+    Path(log_path).mkdir(parents=True, exist_ok=True)
+    while True:
+        try:
+            (Path(log_path) / f"{env_name}_{run_id}").mkdir()
+            return run_id - 1
+        except FileExistsError:
+            run_id += 1
+
+
 def run_zoo(args) -> int:
     """Register TEMPO / FlowerRL with rl-zoo3 and hand the run to its experiment manager."""
     import rl_zoo3
@@ -78,6 +97,7 @@ def run_zoo(args) -> int:
 
     rl_zoo3.ALGOS.update(rl_algorithms())
     rl_zoo3.train.ALGOS = rl_zoo3.exp_manager.ALGOS = rl_zoo3.ALGOS
+    rl_zoo3.exp_manager.get_latest_run_id = reserve_run_id  # its only use: naming this run's folder
     argv = ["rl_zoo3", "--algo", args.algo, "--env", args.env, "--conf-file", str(args.conf_file),
             "--gym-packages", "envs", "--seed", str(args.seed), "--eval-freq", str(args.eval_freq),
             "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.save_freq),

@@ -96,6 +96,18 @@ def test_train_py_runs_tempo_through_rl_zoo3_and_continues(train_module, tiny_sf
     assert int(continued.action.critic_updates) == 25
 
 
+def test_runs_started_together_get_their_own_folders(train_module, tmp_path, monkeypatch):
+    """rl-zoo3 names a run's folder from a scan of the folders there; two runs scanning before either made its
+    folder took the same name. reserve_run_id claims the folder with mkdir, so the second gets the next one."""
+    import rl_zoo3.utils
+
+    log_path = str(tmp_path / "tempo")
+    assert train_module.reserve_run_id(log_path, "Env-v0") == 0  # rl-zoo3 adds 1: Env-v0_1
+    monkeypatch.setattr(rl_zoo3.utils, "get_latest_run_id", lambda *_: 0)  # a scan made before Env-v0_1 existed
+    assert train_module.reserve_run_id(log_path, "Env-v0") == 1
+    assert sorted(path.name for path in Path(log_path).iterdir()) == ["Env-v0_1", "Env-v0_2"]
+
+
 def test_train_py_evaluates_on_the_training_envs_observations(train_module, tmp_path, monkeypatch):
     """rl-zoo3 builds the EvalCallback's env from --eval-env-kwargs; train.py passes the YAML's env_kwargs there."""
     monkeypatch.setattr(sys, "argv", sys.argv[:1])
