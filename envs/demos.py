@@ -78,6 +78,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.calvin import EP_LEN, TRAIN_BLOCK
+from envs.checks import non_negative_int, positive_int
 from envs.chains import CHAIN_TASK_NAMES, TRANSITIONS, apply_task
 from envs.language import instruction_for
 from envs.sim import MAX_RESOLUTION, MIN_RESOLUTION
@@ -454,12 +455,6 @@ def iter_segments(directory, tasks: Sequence[str] | None = None, success: bool |
 
 
 # --- a recording ---------------------------------------------------------------------------------------------------
-def _check_count(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
 def check_out_dir(out) -> Path:
     """Create ``out`` if needed and make sure a file can be written there; ValueError naming it otherwise."""
     out = Path(out)
@@ -496,8 +491,7 @@ def validate(scenes, episodes, seed, static_resolution, gripper_resolution, subt
     for scene in scenes:
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}; expected some of {list(SCENES)}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    non_negative_int("seed", seed)
     for name, value in (("static_resolution", static_resolution), ("gripper_resolution", gripper_resolution)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not (
                 MIN_RESOLUTION <= value <= MAX_RESOLUTION):
@@ -505,8 +499,8 @@ def validate(scenes, episodes, seed, static_resolution, gripper_resolution, subt
     if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:
         raise ValueError(f"noise={noise!r}: expected a probability in [0, 1]")
     if tasks is None:
-        _check_count("episodes", episodes)
-        _check_count("subtasks_per_episode", subtasks_per_episode)
+        positive_int("episodes", episodes)
+        positive_int("subtasks_per_episode", subtasks_per_episode)
         if demos is not None:
             raise ValueError("demos is for the per-task mode: give tasks too")
         return scenes, None
@@ -525,7 +519,7 @@ def validate(scenes, episodes, seed, static_resolution, gripper_resolution, subt
         raise ValueError(f"tasks repeat: {list(tasks)}")
     if episodes is not None:
         raise ValueError("episodes is for play data; with tasks give demos (demonstrations per task)")
-    _check_count("demos", demos)
+    positive_int("demos", demos)
     return scenes, tasks
 
 

@@ -32,9 +32,9 @@ import time
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 from envs.calvin import EP_LEN
+from envs.checks import non_negative_int, positive_int
 from envs.demos import (Episode, Perturbation, Segment, check_out_dir, keyed_rng, perturbed_action, record_episodes,
                         stream_seed)
 from envs.sim import check_resolution
@@ -54,10 +54,8 @@ def validate(env_id, demos, seed, static_resolution, gripper_resolution, noise) 
     """ValueError naming the first bad argument."""
     if env_id not in _env_ids():
         raise ValueError(f"env={env_id!r}: expected one of {list(_env_ids())}")
-    if isinstance(demos, bool) or not isinstance(demos, (int, np.integer)) or demos < 1:
-        raise ValueError(f"demos must be a positive int, got {demos!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    positive_int("demos", demos)
+    non_negative_int("seed", seed)
     check_resolution("static_resolution", static_resolution)
     check_resolution("gripper_resolution", gripper_resolution)
     if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:

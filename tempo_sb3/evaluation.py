@@ -23,6 +23,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from envs.checks import positive_int
+
 CHAIN_LENGTH = 5
 
 
@@ -124,8 +126,7 @@ def run_chains_parallel(make_env: Callable, make_policy: Callable, chain_ids: Se
     and a seeded policy must reseed per chain (``begin_chain``), as ``RandomPolicy(per_chain=True)`` does.
     ``workers=1`` runs in this process.
     """
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers={workers!r}: expected a positive int")
+    positive_int("workers", workers)
     chain_ids = [int(k) for k in chain_ids]
     if workers == 1 or len(chain_ids) <= 1:
         env = make_env()

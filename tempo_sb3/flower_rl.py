@@ -8,6 +8,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from envs.checks import positive_int
 from tempo_sb3.td3_loop import JointLoop, ProjectedExpert
 from tempo_sb3.tempo import LatentCollector
 
@@ -18,9 +19,8 @@ class FlowerRL(LatentCollector):
     loop_names: ClassVar[tuple[str, ...]] = ("joint",)
 
     def __init__(self, policy, env, policy_delay: int = 2, n_critic_updates: int = 1, **kwargs):
-        for name, value in (("policy_delay", policy_delay), ("n_critic_updates", n_critic_updates)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        positive_int("policy_delay", policy_delay)
+        positive_int("n_critic_updates", n_critic_updates)
         self.policy_delay, self.n_critic_updates = policy_delay, n_critic_updates
         super().__init__(policy, env, **kwargs)
 

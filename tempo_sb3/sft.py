@@ -27,6 +27,7 @@ import torch as th
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
+from envs.checks import positive_int
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
@@ -60,8 +61,7 @@ class SFTConfig:
         if self.backbone not in ("state", "rgb"):
             raise ValueError(f"backbone must be 'state' or 'rgb', got {self.backbone!r}")
         for name in ("chunk", "steps", "batch_size", "save_every", "log_every", "threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+            positive_int(name, getattr(self, name))
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
         if self.lr_schedule not in LR_SCHEDULES:

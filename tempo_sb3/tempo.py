@@ -23,6 +23,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from envs.checks import positive_int, positive_number
 from tempo_sb3.buffers import add_transition, latent_buffer, sample_batch
 from tempo_sb3.demo_replay import demo_buffers
 from tempo_sb3.policies import VLAPolicy
@@ -103,8 +104,8 @@ class LatentCollector(OffPolicyAlgorithm):
         self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
         self.latent_target_noise, self.latent_target_noise_clip = latent_target_noise, latent_target_noise_clip
         self.critic_lr, self.drift_probe_size = critic_lr, drift_probe_size
-        _check_positive_number("bc_q_floor", recipe_values["bc_q_floor"])
-        self.actor_adam_eps = _check_positive_number("actor_adam_eps", actor_adam_eps)
+        positive_number("bc_q_floor", recipe_values["bc_q_floor"])
+        self.actor_adam_eps = positive_number("actor_adam_eps", actor_adam_eps)
         self.task_set = _check_task_set(task_set)
         self.demonstrations = _check_demonstrations(demonstrations)
         if not 0 < demo_fraction < 1:
@@ -293,8 +294,7 @@ class TEMPO(LatentCollector):
                  update_projection: bool = True, update_expert: bool = True, **kwargs):
         for name, value in (("n_action_updates", n_action_updates), ("n_semantic_updates", n_semantic_updates),
                             ("action_policy_delay", action_policy_delay)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            positive_int(name, value)
         if update_ratio is not None:
             rho = parse_ratio(update_ratio)
             d_s = semantic_delay_for(rho, n_action_updates, n_semantic_updates, action_policy_delay)
@@ -302,8 +302,8 @@ class TEMPO(LatentCollector):
                 raise ValueError(f"update_ratio {update_ratio!r} needs semantic_policy_delay={d_s}, "
                                  f"got {semantic_policy_delay}; give one of the two")
             semantic_policy_delay = d_s
-        elif semantic_policy_delay is None or semantic_policy_delay < 1:
-            raise ValueError(f"semantic_policy_delay must be a positive int, got {semantic_policy_delay!r}")
+        else:
+            positive_int("semantic_policy_delay", semantic_policy_delay)
         self.update_ratio = update_ratio
         self.n_action_updates, self.n_semantic_updates = n_action_updates, n_semantic_updates
         self.action_policy_delay, self.semantic_policy_delay = action_policy_delay, semantic_policy_delay
@@ -347,12 +347,6 @@ class TEMPO(LatentCollector):
     def learn(self, total_timesteps: int, callback=None, log_interval: int = 4, tb_log_name: str = "TEMPO",
               reset_num_timesteps: bool = True, progress_bar: bool = False):
         return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-
-
-def _check_positive_number(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a number > 0, got {value!r}")
-    return float(value)
 
 
 def _check_task_set(task_set):
