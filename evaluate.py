@@ -12,10 +12,11 @@ The real-robot replicas (``--env BlockSlide-v0`` / ``CarRetrieval-v0``) are sing
 reset with seeds ``--first-seed``, ``--first-seed`` + 1, ..., scored as the success rate (tempo_sb3/trials.py).
 
 Policies: a saved VLAPolicy (``--model PATH``: its observation space picks the env's cameras and resolutions, its
-action space the chunk size; deterministic flow unless ``--stochastic``), ``random`` (uniform actions, seeded per chain; chunk env with 10-step chunks and cameras by default) and
-``expert`` (the privileged scripted expert ``envs.experts.ScriptedExpert`` on the 7-D env with state observations;
-a subtask it has no skill for is scored as a failed subtask and listed after the table). ``--workers N`` splits the
-chains over N processes, each with its own env; the table is the same for any N.
+action space the chunk size; deterministic flow unless ``--stochastic``), ``random`` (uniform actions, seeded per
+chain; chunk env with 10-step chunks and cameras by default) and ``expert`` (the privileged scripted expert
+``envs.experts.ScriptedExpert`` on the 7-D env with state observations; a subtask it has no skill for is scored as
+a failed subtask and listed after the table). ``--workers N`` splits the chains over N processes, each with its own
+env; the table is the same for any N.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ import envs
 from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
 POLICIES = ("random", "expert", "model")
-DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state", "model": "state"}  # the expert reads privileged state, never the cameras
+# the expert reads privileged state, never the cameras
+DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state", "model": "state"}
 DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1, "model": 10}  # the expert acts every control step
 
 
@@ -167,8 +169,8 @@ def main(argv=None) -> int:
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)
-    summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed, obs_mode=args.obs_mode,
-                   action_chunk=args.action_chunk)
+    summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
+                   obs_mode=args.obs_mode, action_chunk=args.action_chunk)
     console = Console()
     print_summary(summary, console)
     if args.json is not None:

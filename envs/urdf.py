@@ -26,7 +26,8 @@ class UrdfBuilder:
         Shapes whose index is in ``visual_only`` get no collision geometry.
         """
         body = [f'<link name="{name}"><inertial><origin xyz="0 0 0"/><mass value="{mass}"/>'
-                f'<inertia ixx="{inertia[0]}" ixy="0" ixz="0" iyy="{inertia[1]}" iyz="0" izz="{inertia[2]}"/></inertial>']
+                f'<inertia ixx="{inertia[0]}" ixy="0" ixz="0" iyy="{inertia[1]}" iyz="0" izz="{inertia[2]}"/>'
+                '</inertial>']
         for i, (kind, center, size, rgba) in enumerate(shapes):
             geometry = (f'<box size="{_v(size)}"/>' if kind == "box"
                         else f'<cylinder radius="{size[0]}" length="{size[1]}"/>')

@@ -93,8 +93,8 @@ def run_chain(env, policy: Callable, chain_id: int) -> ChainResult:
 
 
 def _progress(disable: bool) -> Progress:
-    columns = (TextColumn("[bold]chains"), BarColumn(), MofNCompleteColumn(), TextColumn("avg len {task.fields[avg]:.2f}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
+    columns = (TextColumn("[bold]chains"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("avg len {task.fields[avg]:.2f}"), TimeElapsedColumn(), TimeRemainingColumn())
     return Progress(*columns, disable=disable, transient=False)
 
 

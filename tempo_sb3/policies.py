@@ -89,7 +89,8 @@ class VLAPolicy(BasePolicy):
                                  f"{self.backbone.token_dim}), got {tuple(h.shape)}")
             z = self.projection(h)
             if z.dim() != 3 or z.shape[-1] != self.latent_dim:
-                raise ValueError(f"projection output must be (B, N, latent_dim={self.latent_dim}), got {tuple(z.shape)}")
+                raise ValueError(f"projection output must be (B, N, latent_dim={self.latent_dim}), "
+                                 f"got {tuple(z.shape)}")
             a = self.expert.act(z, deterministic=True)
             if tuple(a.shape[1:]) != tuple(self.action_space.shape):
                 raise ValueError(f"expert output must be (B, {self.action_space.shape}), got {tuple(a.shape)}")

@@ -378,8 +378,8 @@ def _pretrained_parts(path, policy_kwargs: dict, env) -> tuple[dict, dict]:
     saved = load_model(path)
     theirs, ours = sorted(saved.observation_space.spaces), sorted(env.observation_space.spaces)
     if theirs != ours or saved.action_space.shape != env.action_space.shape:
-        raise ValueError(f"the pretrained policy {path} was built for observations {theirs} and {saved.action_space.shape}"
-                         f" chunks; the env gives {ours} and {env.action_space.shape}")
+        raise ValueError(f"the pretrained policy {path} was built for observations {theirs} and "
+                         f"{saved.action_space.shape} chunks; the env gives {ours} and {env.action_space.shape}")
     kwargs = {k: v for k, v in saved._get_constructor_parameters().items()
               if k not in ("observation_space", "action_space", "normalize_images")}
     clash = {k for k in policy_kwargs if k in kwargs and policy_kwargs[k] != kwargs[k]}

@@ -31,8 +31,8 @@ def run_trial(env, policy: Callable, seed: int) -> dict:
 
 def run_trials(env, policy: Callable, seeds: Sequence[int], progress: bool = True) -> list[dict]:
     results = []
-    columns = (TextColumn("[bold]trials"), BarColumn(), MofNCompleteColumn(), TextColumn("success {task.fields[rate]:.0%}"),
-               TimeElapsedColumn())
+    columns = (TextColumn("[bold]trials"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("success {task.fields[rate]:.0%}"), TimeElapsedColumn())
     with Progress(*columns, disable=not progress) as bar:
         job = bar.add_task("trials", total=len(seeds), rate=0.0)
         for seed in seeds:

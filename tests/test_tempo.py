@@ -105,7 +105,8 @@ def test_learning_never_changes_the_backbone(pretrained):
     assert changed(saved.expert.state_dict(), model.policy.expert)
 
 
-@pytest.mark.parametrize("n_a, n_s, d_a, ratio, warmup", [(1, 1, 2, "5:1", 0), (2, 1, 2, "5:1", 7), (3, 2, 3, "1:1", 4)])
+@pytest.mark.parametrize("n_a, n_s, d_a, ratio, warmup",
+                         [(1, 1, 2, "5:1", 0), (2, 1, 2, "5:1", 7), (3, 2, 3, "1:1", 4)])
 def test_update_counts_follow_the_schedule(pretrained, n_a, n_s, d_a, ratio, warmup):
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, n_action_updates=n_a,
                          n_semantic_updates=n_s, action_policy_delay=d_a, update_ratio=ratio,
@@ -166,7 +167,8 @@ def test_task_set_keeps_only_the_listed_subtasks(pretrained):
 def test_flower_rl_moves_projection_and_expert_with_one_optimizer(pretrained):
     model = filled(FlowerRL("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
     optimizer_params = {id(p) for group in model.joint.actor_optimizer.param_groups for p in group["params"]}
-    assert optimizer_params == {id(p) for p in (*model.policy.projection.parameters(), *model.policy.expert.parameters())}
+    policy = model.policy
+    assert optimizer_params == {id(p) for p in (*policy.projection.parameters(), *policy.expert.parameters())}
     before = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
     batch = sample_batch(model.buffers["joint"], "joint", 16, model.z_shape, model.a_shape)
     model.joint.actor_step(batch)
@@ -186,7 +188,8 @@ def test_save_load_predicts_the_same_and_learning_continues(algo, pretrained, tm
     for name, loop in model.loops.items():
         for key, value in loop.state_dict().items():
             assert th.equal(loaded.loops[name].state_dict()[key], value), (name, key)
-        assert loaded.loops[name].critic_optimizer.state_dict()["state"].keys() == loop.critic_optimizer.state_dict()["state"].keys()
+        optimizer_state = loaded.loops[name].critic_optimizer.state_dict()["state"]
+        assert optimizer_state.keys() == loop.critic_optimizer.state_dict()["state"].keys()
     counts = {name: int(loop.critic_updates) for name, loop in loaded.loops.items()}
     steps = loaded.num_timesteps
     loaded.learn(10, reset_num_timesteps=False)

@@ -42,7 +42,8 @@ def test_save_load_gives_identical_chunks(env_and_policy, tmp_path):
     _, policy, obs = env_and_policy
     policy.save(str(tmp_path / "policy.pt"))
     loaded = VLAPolicy.load(str(tmp_path / "policy.pt"))
-    np.testing.assert_array_equal(policy.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(policy.predict(obs, deterministic=True)[0],
+                                  loaded.predict(obs, deterministic=True)[0])
     for key, value in policy.state_dict().items():  # the fixed flow noise and the normalisers included
         th.testing.assert_close(loaded.state_dict()[key], value, rtol=0, atol=0)
 

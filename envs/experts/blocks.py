@@ -447,7 +447,8 @@ def path_clear(env, box: Box, path: Sequence[np.ndarray], others: list[Box], ins
     """The block's footprint (grown by 2 mm, as it is and as a corner push turns it) stays ``inside`` and clear
     of ``others`` along each leg of ``path``, and the pusher can come down behind it for each leg. An obstacle
     the block already overlaps at the start (a block resting against the button's plate) must be left behind
-    on the first leg, the overlap never more than 5 mm deeper; it counts from the first point where the block is clear."""
+    on the first leg, the overlap never more than 5 mm deeper; it counts from the first point where the block is
+    clear."""
     start_depth = {id(o): overlap_depth(box.moved(path[0], grow=0.002), o) for o in others}
     escaping = {k: d for k, d in start_depth.items() if d > 0}
     for leg, (start, end) in enumerate(zip(path[:-1], path[1:])):

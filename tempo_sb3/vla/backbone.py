@@ -46,7 +46,8 @@ def scene_angle_layout(scene_dim: int, layout=None) -> tuple[slice, ...]:
     if layout is None:
         if scene_dim not in SCENE_ANGLE_LAYOUTS:
             raise ValueError(f"no known Euler-angle layout for a {scene_dim}-D scene_obs (known sizes "
-                             f"{sorted(SCENE_ANGLE_LAYOUTS)}); pass backbone_kwargs={{'scene_angles': [[start, stop], ...]}}")
+                             f"{sorted(SCENE_ANGLE_LAYOUTS)}); pass "
+                             "backbone_kwargs={'scene_angles': [[start, stop], ...]}")
         layout = SCENE_ANGLE_LAYOUTS[scene_dim]
     slices = tuple(slice(int(a), int(b)) for a, b in layout)
     if any(not 0 <= s.start < s.stop <= scene_dim for s in slices):
