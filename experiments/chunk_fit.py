@@ -1,0 +1,90 @@
+#!/usr/bin/env python
+"""How well saved policies reproduce the chunks of a recording: open-loop fit, no simulation.
+
+    python experiments/chunk_fit.py --demos data/play_d --frames 256 \\
+        --model runs/sft_rgb_d/policy.pt runs/sft_rgb_abc/policy_8243steps_60min.pt
+
+For ``--frames`` usable frames drawn with ``--seed`` (the same frames for every model), each model predicts its
+deterministic chunk and the table gives the mean squared error against the recorded chunk, next to the recorded
+chunks' variance (what predicting their mean would score), and how often the gripper command has the recorded sign.
+A policy that fits its own training frames and still fails in closed loop is compounding its errors, not
+underfitting. The models must share one observation mode (state or rgb): the frames are loaded once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch as th
+from rich.console import Console
+from rich.table import Table
+
+from envs.checks import non_negative_int, positive_int
+from tempo_sb3.evaluation import load_model
+from tempo_sb3.sft import DemoDataset
+
+BATCH = 32
+
+
+def predicted_chunks(policy, obs: dict) -> np.ndarray:
+    """The deterministic chunk for every frame of ``obs``, in batches of ``BATCH``."""
+    n = len(next(iter(obs.values())))
+    with th.no_grad():
+        parts = [policy.predict({k: v[i:i + BATCH] for k, v in obs.items()}, deterministic=True)[0]
+                 for i in range(0, n, BATCH)]
+    return np.concatenate(parts)
+
+
+def fit_row(policy, obs: dict, target: np.ndarray) -> dict:
+    pred = predicted_chunks(policy, obs).reshape(target.shape)
+    return dict(mse=float(((pred - target) ** 2).mean()),
+                gripper_agree=float((np.sign(pred[..., 6]) == np.sign(target[..., 6])).mean()))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", nargs="+", required=True, help="saved policies (policy.pt or an RL .zip)")
+    parser.add_argument("--demos", nargs="+", required=True, help="recording folders (envs.demos output)")
+    parser.add_argument("--frames", type=int, default=256, help="how many frames to score")
+    parser.add_argument("--seed", type=int, default=0, help="which frames")
+    args = parser.parse_args(argv)
+    try:
+        positive_int("--frames", args.frames)
+        non_negative_int("--seed", args.seed)
+    except ValueError as error:
+        parser.error(str(error))
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    th.set_num_threads(1)
+    try:
+        policies = {path: load_model(path) for path in args.model}
+        modes = {policy.obs_mode for policy in policies.values()}
+        if len(modes) > 1:
+            raise ValueError(f"the models mix observation modes {sorted(modes)}; score one mode at a time")
+        dataset = DemoDataset(args.demos, modes.pop(), chunk=int(next(iter(policies.values())).action_space.shape[0]))
+        if args.frames > len(dataset):
+            raise ValueError(f"--frames {args.frames}: the recordings hold {len(dataset)} usable frames")
+    except ValueError as error:
+        Console(stderr=True).print(f"[red]error:[/red] {error}")
+        return 2
+    rng = np.random.default_rng(args.seed)
+    obs, target = dataset.batch(rng.choice(len(dataset), args.frames, replace=False), rng)
+    table = Table(title=f"open-loop chunk fit on {args.frames} frames of {' '.join(args.demos)} "
+                        f"(recorded chunks' variance {target.var(axis=0).mean():.3f})")
+    for column in ("model", "MSE", "gripper sign agrees"):
+        table.add_column(column)
+    for path, policy in policies.items():
+        policy.set_training_mode(False)
+        row = fit_row(policy, obs, target)
+        table.add_row(path, f"{row['mse']:.3f}", f"{row['gripper_agree']:.1%}")
+    Console().print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
