@@ -8,7 +8,7 @@ For ``--frames`` usable frames drawn with ``--seed`` (the same frames for every 
 deterministic chunk and the table gives the mean squared error against the recorded chunk, next to the recorded
 chunks' variance (what predicting their mean would score), and how often the gripper command has the recorded sign.
 A policy that fits its own training frames and still fails in closed loop is compounding its errors, not
-underfitting. The models must share one observation mode (state or rgb): the frames are loaded once.
+underfitting. The models must share one observation mode (state or rgb) and chunk size: the frames are loaded once.
 """
 
 from __future__ import annotations
@@ -63,10 +63,11 @@ def main(argv=None) -> int:
     th.set_num_threads(1)
     try:
         policies = {path: load_model(path) for path in args.model}
-        modes = {policy.obs_mode for policy in policies.values()}
-        if len(modes) > 1:
-            raise ValueError(f"the models mix observation modes {sorted(modes)}; score one mode at a time")
-        dataset = DemoDataset(args.demos, modes.pop(), chunk=int(next(iter(policies.values())).action_space.shape[0]))
+        kinds = {(policy.obs_mode, policy.action_space.shape[0]) for policy in policies.values()}
+        if len(kinds) > 1:
+            raise ValueError(f"the models mix (observation mode, chunk) {sorted(kinds)}; score one kind at a time")
+        obs_mode, chunk = kinds.pop()
+        dataset = DemoDataset(args.demos, obs_mode, chunk=int(chunk))
         if args.frames > len(dataset):
             raise ValueError(f"--frames {args.frames}: the recordings hold {len(dataset)} usable frames")
     except ValueError as error:
