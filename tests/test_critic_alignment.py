@@ -1,0 +1,87 @@
+"""experiments/critic_alignment.py: the cosine of the critic's chunk gradient with the way to the demonstrated chunk."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from torch import nn
+
+import envs  # noqa: F401
+from tempo_sb3 import TEMPO, FlowerRL, VLAPolicy
+
+th.set_num_threads(1)
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "critic_alignment.py"
+SMALL_POLICY = dict(latent_dim=8, backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1),
+                    expert_kwargs=dict(width=8, layers=1))
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("critic_alignment", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class DistanceCritic(nn.Module):
+    """Q_1 = sign * -||a - a*||^2 on the last ``a*.numel()`` inputs of the critic's (state, action) concatenation."""
+
+    def __init__(self, best: th.Tensor, sign: float = 1.0):
+        super().__init__()
+        self.best, self.sign = best.flatten(), sign
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        action = x[:, -self.best.numel():]
+        return -self.sign * ((action - self.best) ** 2).sum(dim=1, keepdim=True)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+
+
+@pytest.fixture(scope="module")
+def pretrained(env, tmp_path_factory):
+    th.manual_seed(0)
+    path = tmp_path_factory.mktemp("alignment") / "policy.pt"
+    VLAPolicy(env.observation_space, env.action_space, None, **SMALL_POLICY).save(str(path))
+    return str(path)
+
+
+def frames(env, n=8):
+    env.observation_space.seed(0)
+    samples = [env.observation_space.sample() for _ in range(n)]
+    return {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+@pytest.mark.parametrize("algo, loop", [(TEMPO, "action"), (FlowerRL, "joint")])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_cosine_is_one_toward_the_critics_optimum_and_minus_one_away(env, pretrained, algo, loop, sign):
+    script = load_script()
+    model = algo("VLAPolicy", env, pretrained=pretrained, learning_starts=10, buffer_size=100, seed=0)
+    demo = np.full((8, 10, 7), 0.5, np.float32)  # the critic's optimum (sign +1) or its worst point (sign -1)
+    model.loops[loop].critic.q1 = DistanceCritic(th.as_tensor(demo[0]), sign)
+    row = script.alignment(model, frames(env), demo)
+    assert row["cos"] == pytest.approx(sign, abs=1e-5)
+    assert row["cos_positive"] == (1.0 if sign > 0 else 0.0)
+    assert row["demo_preferred"] == (1.0 if sign > 0 else 0.0)
+    assert (row["q_demo"] > row["q_policy"]) == (sign > 0)
+
+
+def test_the_command_scores_saved_models_and_refuses_a_policy_file(env, pretrained, recording, tmp_path, capsys):
+    script = load_script()
+    for algo in (TEMPO, FlowerRL):
+        algo("VLAPolicy", env, pretrained=pretrained, learning_starts=10, buffer_size=100, seed=0).save(
+            tmp_path / f"{algo.__name__}.zip")
+    models = [str(tmp_path / "TEMPO.zip"), str(tmp_path / "FlowerRL.zip")]
+    assert script.main(["--model", *models, "--demos", str(recording), "--frames", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "TEMPO" in out and "FlowerRL" in out and "cos" in out
+    assert script.main(["--model", pretrained, "--demos", str(recording), "--frames", "4"]) == 2
+    assert "not a saved TEMPO / FlowerRL model" in " ".join(capsys.readouterr().err.split())  # rich wraps lines
+    with pytest.raises(SystemExit):
+        script.main(["--model", *models, "--demos", str(recording), "--frames", "0"])
