@@ -28,6 +28,7 @@ import torch as th
 from rich.console import Console
 
 import envs  # noqa: F401  (registers the env ids)
+from envs.checks import positive_int, require
 from evaluate import make_env, make_policy
 from tempo_sb3 import TEMPO
 from tempo_sb3.evaluation import comparison_table, run_chains_parallel, summarize
@@ -84,8 +85,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--timesteps {args.timesteps}: must exceed learning_starts={DEMO_SETTINGS['learning_starts']}")
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
-    if args.workers < 1:
-        parser.error(f"--workers must be a positive int, got {args.workers}")
+    require(parser, positive_int, args, "--workers")
     return args
 
 

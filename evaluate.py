@@ -31,6 +31,7 @@ import gymnasium as gym
 from rich.console import Console
 
 import envs
+from envs.checks import positive_int, require
 from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
 POLICIES = ("random", "expert", "model")
@@ -113,18 +114,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.__dict__.update(settings)
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
-    if args.trials < 1:
-        parser.error(f"--trials must be a positive int, got {args.trials}")
+    require(parser, positive_int, args, "--trials", "--workers")
     if args.env is not None and args.policy == "expert":
         parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
-    if args.workers < 1:
-        parser.error(f"--workers must be a positive int, got {args.workers}")
     if args.obs_mode is None:
         args.obs_mode = DEFAULT_OBS_MODE[args.policy]
     if args.action_chunk is None:
         args.action_chunk = DEFAULT_ACTION_CHUNK[args.policy]
-    if args.action_chunk < 1:
-        parser.error(f"--action-chunk must be a positive int, got {args.action_chunk}")
+    require(parser, positive_int, args, "--action-chunk")
     if args.policy == "expert" and args.action_chunk != 1:
         parser.error(f"--action-chunk {args.action_chunk}: the expert acts on the 7-D env, use 1")
     if args.json is not None and not args.json.parent.exists():

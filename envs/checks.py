@@ -24,3 +24,13 @@ def positive_number(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
         raise ValueError(f"{name} must be a number > 0, got {value!r}")
     return float(value)
+
+
+def require(parser, check, args, *options: str) -> None:
+    """``parser.error`` (usage, exit 2) for the first of ``options`` (e.g. ``"--workers"``) whose parsed value fails
+    ``check`` (one of the checks above): a command-line twin of the library's ValueError, with the same message."""
+    for option in options:
+        try:
+            check(option, getattr(args, option.lstrip("-").replace("-", "_")))
+        except ValueError as error:
+            parser.error(str(error))

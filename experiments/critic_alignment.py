@@ -29,7 +29,7 @@ import torch as th
 from rich.console import Console
 from rich.table import Table
 
-from envs.checks import non_negative_int, positive_int
+from envs.checks import non_negative_int, positive_int, require
 from tempo_sb3.sft import DemoDataset
 
 BATCH = 64
@@ -96,11 +96,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--frames", type=int, default=512, help="how many frames to score")
     parser.add_argument("--seed", type=int, default=0, help="which frames")
     args = parser.parse_args(argv)
-    try:
-        positive_int("--frames", args.frames)
-        non_negative_int("--seed", args.seed)
-    except ValueError as error:
-        parser.error(str(error))
+    require(parser, positive_int, args, "--frames")
+    require(parser, non_negative_int, args, "--seed")
     return args
 
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.checks import positive_int, require
+
 
 def episodes(run_dir) -> tuple[np.ndarray, np.ndarray]:
     """(end step, success) per episode of a run folder's monitor files, in the order they ended."""
@@ -97,8 +99,7 @@ def main(argv=None) -> int:
         if len(entry) < 2:
             parser.error(f"--run {' '.join(entry)}: give a label and at least one run folder")
         runs[entry[0]] = entry[1:]
-    if args.window < 1:
-        parser.error(f"--window must be a positive int, got {args.window}")
+    require(parser, positive_int, args, "--window")
     try:
         print(f"wrote {plot(runs, args.out, args.window, args.title)}")
     except ValueError as error:

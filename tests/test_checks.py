@@ -1,4 +1,4 @@
-"""The shared argument checks: numpy integers count as ints, bools and fractions do not."""
+"""The shared argument checks: numpy integers count as ints, bools and fractions do not; their command-line twin."""
 
 import numpy as np
 import pytest
@@ -24,3 +24,18 @@ def test_integers_of_any_kind_pass_and_come_back_as_int():
 def test_bad_values_are_named_in_the_error(check, value, message):
     with pytest.raises(ValueError, match=message):
         check("n", value)
+
+
+def test_require_turns_a_failed_check_into_a_usage_error_with_the_same_message(capsys):
+    import argparse
+
+    from envs.checks import positive_int, require
+
+    parser = argparse.ArgumentParser(prog="tool")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--action-chunk", type=int, default=10)
+    require(parser, positive_int, parser.parse_args(["--workers", "2"]), "--workers", "--action-chunk")
+    with pytest.raises(SystemExit) as exit_info:
+        require(parser, positive_int, parser.parse_args(["--action-chunk", "0"]), "--workers", "--action-chunk")
+    assert exit_info.value.code == 2
+    assert "--action-chunk must be a positive int, got 0" in capsys.readouterr().err

@@ -31,6 +31,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from envs.checks import positive_int, require
 from envs.experts.motion import ScriptRunner, servo_action
 from envs.realworld import (BLOCK_SIZE, CAB_FRONT, CAB_TOP, CAR_CABIN, CAR_REST_Z, FITS_OPENING, KNOB_WIDTH,
                             OPENING_RANGE, TARGET_CENTER, knob_grasp_point)
@@ -278,8 +279,7 @@ def main(argv=None) -> int:
     parser.add_argument("--open-drawer", default="auto", choices=OPEN_DRAWER_MODES,
                         help="auto: open it when too narrow; never: the direct route; always")
     args = parser.parse_args(argv)
-    if args.trials < 1:
-        parser.error(f"--trials must be a positive int, got {args.trials}")
+    require(parser, positive_int, args, "--trials")
     from rich.console import Console
     from rich.table import Table
 
