@@ -21,9 +21,8 @@ import torch as th
 from rich.console import Console
 from rich.table import Table
 
-from envs.checks import non_negative_int, positive_int, require
 from tempo_sb3.evaluation import load_model
-from tempo_sb3.sft import DemoDataset
+from tempo_sb3.scoring_frames import frame_parser, parse_frame_args, scoring_frames
 
 BATCH = 32
 
@@ -44,15 +43,7 @@ def fit_row(policy, obs: dict, target: np.ndarray) -> dict:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", nargs="+", required=True, help="saved policies (policy.pt or an RL .zip)")
-    parser.add_argument("--demos", nargs="+", required=True, help="recording folders (envs.demos output)")
-    parser.add_argument("--frames", type=int, default=256, help="how many frames to score")
-    parser.add_argument("--seed", type=int, default=0, help="which frames")
-    args = parser.parse_args(argv)
-    require(parser, positive_int, args, "--frames")
-    require(parser, non_negative_int, args, "--seed")
-    return args
+    return parse_frame_args(frame_parser(__doc__, "saved policies (policy.pt or an RL .zip)", 256), argv)
 
 
 def main(argv=None) -> int:
@@ -60,18 +51,10 @@ def main(argv=None) -> int:
     th.set_num_threads(1)
     try:
         policies = {path: load_model(path) for path in args.model}
-        kinds = {(policy.obs_mode, policy.action_space.shape[0]) for policy in policies.values()}
-        if len(kinds) > 1:
-            raise ValueError(f"the models mix (observation mode, chunk) {sorted(kinds)}; score one kind at a time")
-        obs_mode, chunk = kinds.pop()
-        dataset = DemoDataset(args.demos, obs_mode, chunk=int(chunk))
-        if args.frames > len(dataset):
-            raise ValueError(f"--frames {args.frames}: the recordings hold {len(dataset)} usable frames")
+        obs, target = scoring_frames(list(policies.values()), args.demos, args.frames, args.seed)
     except ValueError as error:
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return 2
-    rng = np.random.default_rng(args.seed)
-    obs, target = dataset.batch(rng.choice(len(dataset), args.frames, replace=False), rng)
     table = Table(title=f"open-loop chunk fit on {args.frames} frames of {' '.join(args.demos)} "
                         f"(recorded chunks' variance {target.var(axis=0).mean():.3f})")
     for column in ("model", "MSE", "gripper sign agrees"):

@@ -29,8 +29,7 @@ import torch as th
 from rich.console import Console
 from rich.table import Table
 
-from envs.checks import non_negative_int, positive_int, require
-from tempo_sb3.sft import DemoDataset
+from tempo_sb3.scoring_frames import frame_parser, parse_frame_args, scoring_frames
 
 BATCH = 64
 
@@ -90,15 +89,7 @@ def alignment(model, obs: dict, demo: np.ndarray) -> dict:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", nargs="+", required=True, help="saved TEMPO / FlowerRL models (.zip)")
-    parser.add_argument("--demos", nargs="+", required=True, help="recording folders (envs.demos output)")
-    parser.add_argument("--frames", type=int, default=512, help="how many frames to score")
-    parser.add_argument("--seed", type=int, default=0, help="which frames")
-    args = parser.parse_args(argv)
-    require(parser, positive_int, args, "--frames")
-    require(parser, non_negative_int, args, "--seed")
-    return args
+    return parse_frame_args(frame_parser(__doc__, "saved TEMPO / FlowerRL models (.zip)", 512), argv)
 
 
 def main(argv=None) -> int:
@@ -106,18 +97,10 @@ def main(argv=None) -> int:
     th.set_num_threads(1)
     try:
         models = {path: load_algorithm(path) for path in args.model}
-        kinds = {(m.policy.obs_mode, m.policy.action_space.shape[0]) for m in models.values()}
-        if len(kinds) > 1:
-            raise ValueError(f"the models mix (observation mode, chunk) {sorted(kinds)}; score one kind at a time")
-        obs_mode, chunk = kinds.pop()
-        dataset = DemoDataset(args.demos, obs_mode, chunk=int(chunk))
-        if args.frames > len(dataset):
-            raise ValueError(f"--frames {args.frames}: the recordings hold {len(dataset)} usable frames")
+        obs, demo = scoring_frames([model.policy for model in models.values()], args.demos, args.frames, args.seed)
     except ValueError as error:
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return 2
-    rng = np.random.default_rng(args.seed)
-    obs, demo = dataset.batch(rng.choice(len(dataset), args.frames, replace=False), rng)
     table = Table(title=f"action critic against {args.frames} recorded chunks of {' '.join(args.demos)}")
     for column in ("model", "algorithm", "chunks trained", "cos(∂Q/∂a, a_demo − a)", "cos > 0",
                    "Q(a_demo) > Q(a)", "mean Q(a)", "mean Q(a_demo)"):
