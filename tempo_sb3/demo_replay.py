@@ -71,13 +71,14 @@ def _as_space(policy, obs: dict) -> dict:
 
 @th.no_grad()
 def demo_buffers(policy, projection, directories: Sequence[str | Path], names: Sequence[str], layout_sizes: dict,
-                 batch: int = 1024) -> dict:
-    """One buffer per loop (``names``), each holding every demonstration chunk in that loop's layout; z from
-    ``projection`` (the pretrained pi^s)."""
+                 n_steps: int = 1, gamma: float = 0.99, batch: int = 1024) -> dict:
+    """One buffer per loop (``names``), each holding every demonstration chunk in that loop's layout, in segment
+    order (so n-step returns of ``n_steps`` run along a segment); z from ``projection`` (the pretrained pi^s)."""
     data = demo_chunks(directories, int(policy.action_space.shape[0]), list(policy.observation_space.spaces))
     m = len(data["rewards"])
     h_shape = (policy.backbone.n_tokens, policy.backbone.token_dim)
-    buffers = {name: latent_buffer(m, h_shape, layout_sizes[name], optimize_memory=False) for name in names}
+    buffers = {name: latent_buffer(m, h_shape, layout_sizes[name], optimize_memory=False, n_steps=n_steps,
+                                   gamma=gamma) for name in names}
     infos = [{}]
     for start in range(0, m, batch):
         part = slice(start, start + batch)

@@ -58,7 +58,8 @@ class Batch:
     a: th.Tensor
     reward: th.Tensor  # (B, 1)
     next_h: th.Tensor
-    done: th.Tensor  # (B, 1): 1 where bootstrapping stops (instruction ended; not on time-outs)
+    done: th.Tensor  # (B, 1): 1 where bootstrapping stops (instruction ended, time-outs included)
+    discount: th.Tensor | None = None  # (B, 1): gamma^k of an n-step return of k rewards; None: one step, gamma
 
 
 def smoothed(x: th.Tensor, std: float, clip: float, low: float | None = None, high: float | None = None) -> th.Tensor:
@@ -126,10 +127,12 @@ class TD3Loop(nn.Module):
 
     # --- the TD3 step -----------------------------------------------------------------------------------------
     def bellman_target(self, batch: Batch) -> th.Tensor:
-        """y = r + gamma (1 - d) min_i Q_bar_i(s', a~')   (eqs. 5 / 10)"""
+        """y = r + gamma (1 - d) min_i Q_bar_i(s', a~')   (eqs. 5 / 10); with n-step returns r is the discounted sum
+        of k rewards, s' the state k steps on and gamma^k in place of gamma (beyond the paper)."""
+        gamma = self.config.gamma if batch.discount is None else batch.discount
         with th.no_grad():
             next_q = th.min(*self.critic_target(*self.target_input(batch)))
-            y = batch.reward + self.config.gamma * (1 - batch.done) * next_q
+            y = batch.reward + gamma * (1 - batch.done) * next_q
             if self.config.target_clip is not None:
                 y = y.clamp(*self.config.target_clip)
         return y

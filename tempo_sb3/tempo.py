@@ -89,7 +89,8 @@ class LatentCollector(OffPolicyAlgorithm):
                  latent_target_noise_clip: float = 0.1, critic_lr: float = 3e-4, recipe: str = "default",
                  actor_warmup_steps: int | None = None, target_clip=None, bc_alpha=None, actor_grad_clip=None,
                  actor_lr: float | None = None, bc_q_floor: float | None = None, actor_adam_eps: float = 1e-8,
-                 task_set=None, demonstrations=None, demo_fraction: float = 0.25, drift_probe_size: int = 256,
+                 n_steps: int = 1, task_set=None, demonstrations=None, demo_fraction: float = 0.25,
+                 drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True):
         if recipe not in ("default", "paper_plain"):
@@ -117,7 +118,8 @@ class LatentCollector(OffPolicyAlgorithm):
             policy_kwargs, self._pretrained_state = _pretrained_parts(pretrained, policy_kwargs, env)
         super().__init__(policy, env, learning_rate=critic_lr, buffer_size=buffer_size,
                          learning_starts=learning_starts, batch_size=batch_size, tau=tau, gamma=gamma,
-                         train_freq=train_freq, gradient_steps=gradient_steps, policy_kwargs=policy_kwargs,
+                         train_freq=train_freq, gradient_steps=gradient_steps, n_steps=positive_int("n_steps", n_steps),
+                         policy_kwargs=policy_kwargs,
                          tensorboard_log=tensorboard_log, verbose=verbose, device=device, seed=seed,
                          sde_support=False, supported_action_spaces=(spaces.Box,), support_multi_env=False)
         self.buffers: dict = {}
@@ -147,7 +149,8 @@ class LatentCollector(OffPolicyAlgorithm):
         self._build_loops()
         z_size, a_size = int(np.prod(self.z_shape)), int(np.prod(self.a_shape))
         sizes = {"semantic": z_size, "action": z_size + a_size, "joint": a_size}
-        self.buffers = {name: latent_buffer(self.buffer_size, self.h_shape, sizes[name], self.device)
+        self.buffers = {name: latent_buffer(self.buffer_size, self.h_shape, sizes[name], self.device,
+                                            n_steps=self.n_steps, gamma=self.gamma)
                         for name in self._buffer_names()}
         self._layout_sizes = sizes
         self.demo_buffers = {}  # built from the recordings when learning starts (also after a load), never saved
@@ -211,7 +214,7 @@ class LatentCollector(OffPolicyAlgorithm):
         self._last_h = None  # the env may have been reset
         if self.demonstrations and not self.demo_buffers:
             self.demo_buffers = demo_buffers(self.policy, self.reference_projection(), self.demonstrations,
-                                             self._buffer_names(), self._layout_sizes)
+                                             self._buffer_names(), self._layout_sizes, self.n_steps, self.gamma)
         return result
 
     def reference_projection(self) -> th.nn.Module:
@@ -227,7 +230,8 @@ class LatentCollector(OffPolicyAlgorithm):
         n_demo = max(1, round(self.demo_fraction * batch_size))
         parts = [sample_batch(self.buffers[name], name, batch_size - n_demo, self.z_shape, self.a_shape),
                  sample_batch(self.demo_buffers[name], name, n_demo, self.z_shape, self.a_shape)]
-        return Batch(*(th.cat([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Batch)))
+        return Batch(*(None if getattr(parts[0], f.name) is None else th.cat([getattr(p, f.name) for p in parts])
+                       for f in dataclasses.fields(Batch)))
 
     # --- logging helpers --------------------------------------------------------------------------------------------
     def latent_drift(self) -> float | None:

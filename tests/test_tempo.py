@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -198,11 +199,12 @@ def test_save_load_predicts_the_same_and_learning_continues(algo, pretrained, tm
     assert all(b.pos == 50 for b in loaded.buffers.values())
 
 
-def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(pretrained, recording):
+@pytest.mark.parametrize("n_steps", [1, 3])
+def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(pretrained, recording, n_steps):
     from envs.demos import iter_segments
 
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, demonstrations=str(recording),
-                         demo_fraction=0.25, **FAST))
+                         demo_fraction=0.25, n_steps=n_steps, **FAST))
     segments = list(iter_segments(recording, success=True))
     chunks = [int(np.ceil((s["end"] - s["start"]) / 10)) for s in segments]
     demo_s, demo_a = model.demo_buffers["semantic"], model.demo_buffers["action"]
@@ -226,6 +228,36 @@ def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(p
     assert is_demo == [False] * 12 + [True] * 4
 
 
+def test_n_step_returns_sum_rewards_up_to_the_instructions_end():
+    from tempo_sb3.buffers import latent_buffer
+
+    buffer = latent_buffer(100, (1, 1), 2, n_steps=3, gamma=0.9)
+    for t, (reward, done) in enumerate([(0, 0), (0, 0), (1, 1), (0, 0), (0, 0)]):  # an instruction ends at t = 2
+        buffer.add(np.full((1, 1, 1), t, np.float32), np.full((1, 1, 1), t + 1, np.float32), np.zeros((1, 2)),
+                   np.array([reward]), np.array([done]), [{}])
+    s = buffer._get_samples(np.array([0, 1, 2, 3]))
+    np.testing.assert_allclose(s.rewards.flatten(), [0.81, 0.9, 1.0, 0.0], rtol=1e-6)  # discounted sum, cut at d = 1
+    np.testing.assert_allclose(s.discounts.flatten(), [0.729, 0.81, 0.9, 0.81], rtol=1e-6)  # gamma^k, k rewards summed
+    np.testing.assert_array_equal(s.dones.flatten(), [1, 1, 1, 0])
+    np.testing.assert_array_equal(s.next_observations.flatten(), [3, 3, 3, 5])  # h' of the last step summed
+
+
+@pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
+def test_n_step_training_bootstraps_with_the_samples_discount(algo, pretrained, tmp_path):
+    model = filled(algo("VLAPolicy", make_env(), pretrained=pretrained, n_steps=3, **FAST))
+    name = model._buffer_names()[0]
+    batch = model._sample(name, 16)
+    assert batch.discount is not None
+    k = th.log(batch.discount) / np.log(0.99)  # how many rewards each return sums: 1 to 3
+    assert th.allclose(k, k.round(), atol=1e-4) and set(k.round().int().flatten().tolist()) <= {1, 2, 3}
+    loop = model.loops[model.loop_names[-1]]
+    y = loop.bellman_target(dataclasses.replace(batch, discount=th.zeros_like(batch.discount)))
+    th.testing.assert_close(y, batch.reward.clamp(0, 1))  # no bootstrapping at discount 0
+    assert all(int(loop.critic_updates) > 0 for loop in model.loops.values())
+    model.save(tmp_path / "model.zip")
+    assert algo.load(tmp_path / "model.zip").n_steps == 3
+
+
 def test_same_seed_gives_identical_training(pretrained):
     runs = [filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST)) for _ in range(2)]
     for key, value in runs[0].policy.state_dict().items():
@@ -247,6 +279,7 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(demo_fraction=1.0), r"demo_fraction must be in \(0, 1\), got 1.0"),
     (dict(bc_q_floor=0), "bc_q_floor must be a number > 0, got 0"),
     (dict(actor_adam_eps=-1.0), "actor_adam_eps must be a number > 0, got -1.0"),
+    (dict(n_steps=0), "n_steps must be a positive int, got 0"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
