@@ -35,27 +35,27 @@ BATCH = 64
 
 
 def load_algorithm(path):
-    """The saved TEMPO or FlowerRL model at ``path`` (the class read from the file's saved loops)."""
+    """The saved TEMPO or FlowerRL model at ``path`` (the class read from the names of the zip's saved loops, so
+    the file is loaded once)."""
+    import zipfile
     from pathlib import Path
-
-    from stable_baselines3.common.save_util import load_from_zip_file
 
     from tempo_sb3 import TEMPO, FlowerRL
 
     if not Path(path).is_file() or Path(path).suffix != ".zip":
         raise ValueError(f"--model {path}: not a saved TEMPO / FlowerRL model (.zip)")
     try:
-        _, params, _ = load_from_zip_file(path, device="cpu")
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+        return (FlowerRL if "joint.pth" in names else TEMPO).load(path, device="cpu")
     except Exception as error:
         raise ValueError(f"--model {path}: cannot be read ({type(error).__name__}: {error})") from error
-    cls = FlowerRL if "joint" in params else TEMPO
-    return cls.load(path, device="cpu")
 
 
-def critic_and_state(model, h: th.Tensor) -> tuple:
+def critic_and_state(model, h: th.Tensor, z: th.Tensor) -> tuple:
     """The critic whose gradient the chunk follows, and its state input: (Q^a, z) for TEMPO, (Q, h) for FlowerRL."""
     if "action" in model.loops:
-        return model.loops["action"].critic, model.policy.projection(h)
+        return model.loops["action"].critic, z
     return model.loops["joint"].critic, h
 
 
@@ -69,8 +69,9 @@ def alignment(model, obs: dict, demo: np.ndarray) -> dict:
         part = slice(start, start + BATCH)
         with th.no_grad():
             h = policy.backbone(policy.obs_to_tensor({k: v[part] for k, v in obs.items()})[0])
-            critic, state = critic_and_state(model, h)
-            chunk = policy.expert.act(policy.projection(h), deterministic=True)
+            z = policy.projection(h)
+            critic, state = critic_and_state(model, h, z)
+            chunk = policy.expert.act(z, deterministic=True)
         chunk = chunk.detach().requires_grad_(True)
         q = critic.q1_forward(state, chunk)
         (gradient,) = th.autograd.grad(q.sum(), chunk)
