@@ -59,12 +59,14 @@ def post_train(sft: Path, out: Path, timesteps: int, seed: int, conf_file: Path)
 
 
 def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
-    from tempo_sb3.evaluation import model_env_settings
+    from tempo_sb3.evaluation import load_model, model_env_settings
 
-    settings = model_env_settings(path)
+    policy = load_model(path)
+    settings = model_env_settings(policy)
     env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
                                     settings.get("resolutions"))
-    policy_factory = functools.partial(make_policy, "model", seed, model=path)
+    # worker processes load the model from its file; one process uses the copy loaded here
+    policy_factory = functools.partial(make_policy, "model", seed, model=policy if workers == 1 else path)
     return summarize(run_chains_parallel(env_factory, policy_factory, range(n_chains), workers=workers))
 
 

@@ -65,7 +65,8 @@ def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: d
                     **(resolutions or {}))
 
 
-def make_policy(name: str, seed: int, env: gym.Env, model: Path | None = None, deterministic: bool = True):
+def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True):
+    """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.evaluation.load_model``)."""
     if name == "model":
         from tempo_sb3.evaluation import ModelPolicy
 
@@ -100,13 +101,15 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.policy = "model" if args.model is not None else "random"
     if (args.policy == "model") != (args.model is not None):
         parser.error("--model PATH and --policy model go together")
+    args.loaded_model = None
     if args.model is not None:
-        from tempo_sb3.evaluation import model_env_settings
+        from tempo_sb3.evaluation import load_model, model_env_settings
 
         try:
-            settings = model_env_settings(args.model)
+            args.loaded_model = load_model(args.model)  # loaded once: read here, run by an in-process evaluation
         except ValueError as error:
             parser.error(str(error))
+        settings = model_env_settings(args.loaded_model)
         for name, value in settings.items():
             given = getattr(args, name, None)
             if given is not None and given != value:
@@ -135,7 +138,7 @@ def evaluate_trials(args, chunk: int | None) -> int:
 
     env = gym.make(args.env, obs_mode=args.obs_mode, action_chunk=chunk, **(getattr(args, "resolutions", None) or {}))
     try:
-        policy = make_policy(args.policy, args.seed, env, model=args.model, deterministic=not args.stochastic)
+        policy = make_policy(args.policy, args.seed, env, model=args.loaded_model, deterministic=not args.stochastic)
         seeds = range(args.first_seed, args.first_seed + args.trials)
         summary = summarize_trials(run_trials(env, policy, seeds, progress=not args.no_progress))
     except ValueError as error:  # e.g. a model built for another env's observations
@@ -162,7 +165,9 @@ def main(argv=None) -> int:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None)),
-        functools.partial(make_policy, args.policy, args.seed, model=args.model, deterministic=not args.stochastic),
+        # worker processes load the model from its file; one process uses the copy parse_args loaded
+        functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
+                          model=args.loaded_model if args.workers == 1 else args.model),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)

@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     table = Table(title=f"{args.steps} Adam steps on the expert toward a lower TCP, {args.env}")
     for column in ("lr", "mean |change| of the 7 chunk entries", f"success of {args.trials}"):
         table.add_column(column)
-    runner = ModelPolicy(args.model, env)
+    runner = ModelPolicy(base, env)
     base_success = summarize_trials(run_trials(env, runner, range(args.trials), progress=False))["summed_reward"]
     table.add_row("0 (the SFT policy)", "0", str(base_success))
     for lr in args.lr:

@@ -14,6 +14,7 @@ process). ``run_chains_parallel`` splits the chains over worker processes and me
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -211,13 +212,16 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
 # --- learned policies ------------------------------------------------------------------------------------------
 def load_model(path):
     """The VLAPolicy of a saved policy (``VLAPolicy.save``, e.g. SFT's policy.pt) or of a saved TEMPO / FlowerRL
-    model (``model.save``, a .zip), with a clear error for a missing or foreign file."""
+    model (``model.save``, a .zip), with a clear error for a missing or foreign file. A VLAPolicy already loaded
+    is returned as it is, so a caller that loaded one once can hand it on."""
     from pathlib import Path
 
     from stable_baselines3.common.save_util import load_from_zip_file
 
     from tempo_sb3.policies import VLAPolicy
 
+    if isinstance(path, VLAPolicy):
+        return path
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"model file {path} does not exist")
@@ -232,9 +236,10 @@ def load_model(path):
         raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error
 
 
-def model_env_settings(path) -> dict:
-    """The env settings a saved policy was built for: obs_mode, action_chunk, camera resolutions."""
-    policy = load_model(path)
+def model_env_settings(model) -> dict:
+    """The env settings a saved policy (a path or a loaded VLAPolicy) was built for: obs_mode, action_chunk, camera
+    resolutions."""
+    policy = load_model(model)
     space = policy.observation_space
     settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
     if policy.obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
@@ -244,22 +249,24 @@ def model_env_settings(path) -> dict:
 
 
 class ModelPolicy:
-    """A saved VLAPolicy under the protocol: one chunk per call, reseeded per chain (for ``deterministic=False``)."""
+    """A saved VLAPolicy (a path, or the policy already loaded) under the protocol: one chunk per call, reseeded per
+    chain (for ``deterministic=False``)."""
 
-    def __init__(self, path, env, seed: int = 0, deterministic: bool = True):
+    def __init__(self, model, env, seed: int = 0, deterministic: bool = True):
         import torch as th
 
         th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (design.md §4)
-        self.policy = load_model(path)
+        self.policy = load_model(model)
+        name = model if isinstance(model, (str, os.PathLike)) else "the policy"
         ours, theirs = env.observation_space.spaces, self.policy.observation_space.spaces
         # an RL model trained on images saw them channel-first (SB3's VecTransposeImage): transpose for it
         self.transpose = [k for k in ours if k in theirs and len(ours[k].shape) == 3
                           and theirs[k].shape == (ours[k].shape[2], *ours[k].shape[:2])]
         if set(theirs) != set(ours) or any(theirs[k].shape != ours[k].shape for k in ours if k not in self.transpose):
-            raise ValueError(f"{path} was built for observations {self.policy.observation_space}, the env gives "
+            raise ValueError(f"{name} was built for observations {self.policy.observation_space}, the env gives "
                              f"{env.observation_space}")
         if self.policy.action_space.shape != env.action_space.shape:
-            raise ValueError(f"{path} predicts {self.policy.action_space.shape} chunks, the env takes "
+            raise ValueError(f"{name} predicts {self.policy.action_space.shape} chunks, the env takes "
                              f"{env.action_space.shape}")
         self.seed, self.deterministic = int(seed), deterministic
 

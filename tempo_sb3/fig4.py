@@ -90,9 +90,10 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
-    from tempo_sb3.evaluation import ModelPolicy, model_env_settings
+    from tempo_sb3.evaluation import ModelPolicy, load_model, model_env_settings
 
-    settings = model_env_settings(model_path)
+    saved = load_model(model_path)
+    settings = model_env_settings(saved)
     env = gym.make(env_id, obs_mode=settings["obs_mode"], action_chunk=settings["action_chunk"],
                    **settings.get("resolutions", {}))
     from envs.calvin import render_static
@@ -102,7 +103,7 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
     # the picture comes from a camera of its own, larger than the policy's, at the third-person camera's pose
     camera = Camera(env.unwrapped.p, resolution, POSE["fov"], POSE["near"], POSE["far"])
     try:
-        policy = ModelPolicy(model_path, env)
+        policy = ModelPolicy(saved, env)
         obs, _ = env.reset(seed=seed)
         frames = [render_static(camera, POSE)]
         terminated = truncated = False

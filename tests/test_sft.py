@@ -136,3 +136,22 @@ def test_evaluate_rejects_bad_models(evaluate_module, saved_policy, tmp_path, ca
     rgb_env = evaluate_module.make_env("D", "rgb", 10, dict(static_resolution=32, gripper_resolution=32))
     with pytest.raises(ValueError, match="was built for observations"):
         ModelPolicy(saved_policy, rgb_env)
+
+
+def test_evaluate_reads_the_model_file_once(evaluate_module, saved_policy, tmp_path, monkeypatch):
+    loads = []
+    real_load = VLAPolicy.load.__func__
+    monkeypatch.setattr(VLAPolicy, "load", classmethod(lambda cls, *a, **k: loads.append(a) or real_load(cls, *a, **k)))
+    argv = ["--model", str(saved_policy), "--n-chains", "1", "--workers", "1", "--no-progress"]
+    assert evaluate_module.main(argv) == 0
+    assert len(loads) == 1
+
+
+def test_a_loaded_policy_runs_like_its_file(evaluate_module, saved_policy):
+    env = evaluate_module.make_env("D", "state", 10)
+    try:
+        obs, _ = env.reset(seed=3)
+        from_file, from_policy = ModelPolicy(saved_policy, env), ModelPolicy(VLAPolicy.load(str(saved_policy)), env)
+        np.testing.assert_array_equal(from_file(obs), from_policy(obs))
+    finally:
+        env.close()
