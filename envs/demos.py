@@ -260,18 +260,12 @@ class Perturbation:
         return self.active and self.onset <= step < self.onset + self.length
 
 
-def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
-                episode: Episode | None) -> Segment:
-    """Start ``task`` from the current state with a training paraphrase drawn from ``rng`` and run the expert
-    (perturbed with probability ``noise``) until the oracle fires, 360 steps pass or the expert stands still for
-    IDLE_STEPS; frames go to ``episode`` (None: not recorded). ``env`` is unwrapped."""
-    obs, _ = env.start_task(task, instruction_for(task, split="train", rng=rng))
-    start_info = env.get_info()
-    expert.reset()
-    noise_plan = Perturbation(rng, noise)
-    start = len(episode) if episode is not None else 0
-    success = perturbed_any = False
-    idle = 0
+def drive_expert(env, expert, obs: dict, noise_plan: Perturbation, rng: np.random.Generator,
+                 episode: Episode | None, idle_steps: int | None = None) -> tuple[bool, bool]:
+    """Step the (perturbed) expert from ``obs`` until the env terminates (success) or truncates, EP_LEN steps
+    pass, or, with ``idle_steps``, its arm has stood still that long (the skill ended or stalled without the
+    oracle firing). Each step's frame goes to ``episode`` (None: not recorded). Returns (success, perturbed_any)."""
+    perturbed_any, idle = False, 0
     for step in range(EP_LEN):
         perturbed = noise_plan.covers(step)
         action = perturbed_action(noise_plan, perturbed, expert, obs, rng)
@@ -280,11 +274,23 @@ def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
         perturbed_any |= perturbed
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
-            success = bool(terminated)
-            break
+            return bool(terminated), perturbed_any
         idle = 0 if perturbed or np.abs(action[:6]).max() >= IDLE_ACTION else idle + 1
-        if idle >= IDLE_STEPS:  # the skill has ended (or stalled) without the oracle firing
+        if idle_steps is not None and idle >= idle_steps:
             break
+    return False, perturbed_any
+
+
+def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
+                episode: Episode | None) -> Segment:
+    """Start ``task`` from the current state with a training paraphrase drawn from ``rng`` and run the expert
+    (perturbed with probability ``noise``) until the oracle fires, 360 steps pass or the expert stands still for
+    IDLE_STEPS; frames go to ``episode`` (None: not recorded). ``env`` is unwrapped."""
+    obs, _ = env.start_task(task, instruction_for(task, split="train", rng=rng))
+    start_info = env.get_info()
+    expert.reset()
+    start = len(episode) if episode is not None else 0
+    success, perturbed_any = drive_expert(env, expert, obs, Perturbation(rng, noise), rng, episode, IDLE_STEPS)
     end = len(episode) if episode is not None else 0
     also = sorted(completed_tasks(start_info, env.get_info()) - {task})
     return Segment(start, end, task, env.instruction, success, perturbed_any, also)

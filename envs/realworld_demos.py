@@ -33,9 +33,8 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from envs.calvin import EP_LEN
 from envs.checks import non_negative_int, positive_int
-from envs.demos import (Episode, Perturbation, Segment, check_out_dir, keyed_rng, perturbed_action, record_episodes,
+from envs.demos import (Episode, Perturbation, Segment, check_out_dir, drive_expert, keyed_rng, record_episodes,
                         stream_seed)
 from envs.sim import check_resolution
 
@@ -72,17 +71,7 @@ def record_demo(env, expert, env_id: str, index: int, seed: int, noise: float,
         episode = Episode(env_id, index, (reset_seed, attempt),
                           {"drawer_opening": round(info["start_opening"], 6), "opens_drawer": expert.opens_drawer},
                           *resolutions)
-        noise_plan = Perturbation(rng, noise)
-        success = perturbed_any = False
-        for step in range(EP_LEN):
-            perturbed = noise_plan.covers(step)
-            action = perturbed_action(noise_plan, perturbed, expert, obs, rng)
-            episode.add(obs, action, perturbed)
-            perturbed_any |= perturbed
-            obs, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                success = bool(terminated)
-                break
+        success, perturbed_any = drive_expert(env, expert, obs, Perturbation(rng, noise), rng, episode)
         if success:
             episode.segments.append(Segment(0, len(episode), env.task, env.instruction, True, perturbed_any, []))
             episode.end_reason = "drawer opened first" if expert.opens_drawer else "drawer already open enough"
