@@ -7,15 +7,16 @@ d = 1 (the oracle fired there). The others have r = 0, d = 0 and h' = h of the n
 chunk shorter than ``chunk`` is padded with "hold still", as SFT pads it. The observation carries the embedding of
 the segment's own instruction.
 
-h comes from the frozen backbone, once. z comes from the pretrained projection: a demonstration has no z of its
-own, so the semantic loop sees the projection's own choice, and the action loop learns the demonstrated chunk for
-that z.
+h comes from the frozen backbone, once. A demonstration has no z of its own. By default z is the pretrained
+projection's: the semantic loop sees the projection's own choice, and the action loop learns the demonstrated
+chunk for that z. TEMPO can instead give each demonstration the z under which the pretrained expert emits its chunk
+(``invert_expert``, TEMPO's ``demo_inversion_steps``), so its semantic loop learns from the demonstrator's choice.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch as th
@@ -69,11 +70,30 @@ def _as_space(policy, obs: dict) -> dict:
     return out
 
 
+INVERSION_LR = 0.03  # Adam's step on z; on held-out scene-D chunks 25 steps take the SFT expert's MSE from 0.15 to 0.05
+
+
+def invert_expert(expert, z: th.Tensor, actions: th.Tensor, steps: int, lr: float = INVERSION_LR) -> th.Tensor:
+    """z* ~ argmin_z || pi^a(z) - a ||^2 for each row: ``steps`` Adam steps on z from ``z``, through the expert's
+    deterministic Euler steps; the expert itself is not changed. Rows are independent (Adam is elementwise and the
+    loss a sum over rows), so the result does not depend on how rows are batched."""
+    z = z.detach().clone().requires_grad_(True)
+    optimizer = th.optim.Adam([z], lr=lr)
+    with th.enable_grad():
+        for _ in range(steps):
+            loss = (expert.act(z, deterministic=True) - actions).pow(2).sum()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    return z.detach()
+
+
 @th.no_grad()
-def demo_buffers(policy, projection, directories: Sequence[str | Path], names: Sequence[str], layout_sizes: dict,
-                 n_steps: int = 1, gamma: float = 0.99, batch: int = 1024) -> dict:
+def demo_buffers(policy, latents: Callable[[th.Tensor, th.Tensor], th.Tensor], directories: Sequence[str | Path],
+                 names: Sequence[str], layout_sizes: dict, n_steps: int = 1, gamma: float = 0.99,
+                 batch: int = 1024) -> dict:
     """One buffer per loop (``names``), each holding every demonstration chunk in that loop's layout, in segment
-    order (so n-step returns of ``n_steps`` run along a segment); z from ``projection`` (the pretrained pi^s)."""
+    order (so n-step returns of ``n_steps`` run along a segment); z = ``latents(h, chunks)``."""
     data = demo_chunks(directories, int(policy.action_space.shape[0]), list(policy.observation_space.spaces))
     m = len(data["rewards"])
     h_shape = (policy.backbone.n_tokens, policy.backbone.token_dim)
@@ -84,7 +104,7 @@ def demo_buffers(policy, projection, directories: Sequence[str | Path], names: S
         part = slice(start, start + batch)
         h, next_h = (policy.backbone(policy.obs_to_tensor(_as_space(policy, {k: v[part] for k, v in d.items()}))[0])
                      for d in (data["obs"], data["next_obs"]))
-        z = projection(h)
+        z = latents(h, th.as_tensor(data["actions"][part]))
         for i in range(h.shape[0]):
             add_transition(buffers, h[i:i + 1].numpy(), z[i:i + 1].numpy(), data["actions"][part][i:i + 1],
                            data["rewards"][part][i:i + 1], next_h[i:i + 1].numpy(), data["dones"][part][i:i + 1],

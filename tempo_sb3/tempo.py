@@ -23,9 +23,9 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from envs.checks import positive_int, positive_number
+from envs.checks import non_negative_int, positive_int, positive_number
 from tempo_sb3.buffers import add_transition, latent_buffer, sample_batch
-from tempo_sb3.demo_replay import demo_buffers
+from tempo_sb3.demo_replay import demo_buffers, invert_expert
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.td3_loop import ActionLoop, Batch, JointLoop, LoopConfig, ProjectedExpert, SemanticLoop
 
@@ -213,9 +213,13 @@ class LatentCollector(OffPolicyAlgorithm):
         result = super()._setup_learn(*args, **kwargs)
         self._last_h = None  # the env may have been reset
         if self.demonstrations and not self.demo_buffers:
-            self.demo_buffers = demo_buffers(self.policy, self.reference_projection(), self.demonstrations,
+            self.demo_buffers = demo_buffers(self.policy, self.demo_latents, self.demonstrations,
                                              self._buffer_names(), self._layout_sizes, self.n_steps, self.gamma)
         return result
+
+    def demo_latents(self, h: th.Tensor, chunks: th.Tensor) -> th.Tensor:
+        """z of demonstration chunks (a demonstration has none of its own): the pretrained projection's."""
+        return self.reference_projection()(h)
 
     def reference_projection(self) -> th.nn.Module:
         """The frozen copy of the pretrained projection pi^s (saved with the loops)."""
@@ -289,13 +293,17 @@ class TEMPO(LatentCollector):
     :param action_policy_delay: d_a; ``semantic_policy_delay``: d_s
     :param update_projection / update_expert: Table II's ablations (a loop whose actor never moves; its critic
         still learns)
+    :param demo_inversion_steps: with ``demonstrations``, 0 gives each demonstration chunk the pretrained
+        projection's z; N > 0 gives it the z under which the pretrained expert emits that chunk, found by N Adam
+        steps on z from there (``demo_replay.invert_expert``; beyond the paper)
     """
 
     loop_names: ClassVar[tuple[str, ...]] = ("semantic", "action")
 
     def __init__(self, policy, env, update_ratio="5:1", n_action_updates: int = 1, n_semantic_updates: int = 1,
                  action_policy_delay: int = 2, semantic_policy_delay: int | None = None,
-                 update_projection: bool = True, update_expert: bool = True, **kwargs):
+                 update_projection: bool = True, update_expert: bool = True, demo_inversion_steps: int = 0,
+                 **kwargs):
         for name, value in (("n_action_updates", n_action_updates), ("n_semantic_updates", n_semantic_updates),
                             ("action_policy_delay", action_policy_delay)):
             positive_int(name, value)
@@ -312,12 +320,19 @@ class TEMPO(LatentCollector):
         self.n_action_updates, self.n_semantic_updates = n_action_updates, n_semantic_updates
         self.action_policy_delay, self.semantic_policy_delay = action_policy_delay, semantic_policy_delay
         self.update_projection, self.update_expert = update_projection, update_expert
+        self.demo_inversion_steps = non_negative_int("demo_inversion_steps", demo_inversion_steps)
         self.frequencies = update_frequencies(n_action_updates, n_semantic_updates, action_policy_delay,
                                               semantic_policy_delay)
         super().__init__(policy, env, **kwargs)
 
     def _buffer_names(self):
         return ("semantic", "action")
+
+    def demo_latents(self, h: th.Tensor, chunks: th.Tensor) -> th.Tensor:
+        z = super().demo_latents(h, chunks)
+        if self.demo_inversion_steps == 0:
+            return z
+        return invert_expert(self.action.reference, z, chunks, self.demo_inversion_steps)  # the pretrained expert
 
     def _build_loops(self) -> None:
         config = self._loop_config()

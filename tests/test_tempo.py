@@ -228,6 +228,37 @@ def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(p
     assert is_demo == [False] * 12 + [True] * 4
 
 
+def test_demo_inversion_stores_the_z_under_which_the_pretrained_expert_emits_the_chunk(pretrained, recording):
+    model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, demonstrations=str(recording),
+                         demo_inversion_steps=100, **FAST))
+    demo_s, demo_a = model.demo_buffers["semantic"], model.demo_buffers["action"]
+    n, z_size = demo_a.size(), int(np.prod(model.z_shape))
+    np.testing.assert_array_equal(demo_a.actions[:n, 0, :z_size], demo_s.actions[:n, 0])  # one z in D_S and D_A
+    z = th.as_tensor(demo_a.actions[:n, 0, :z_size]).reshape(n, *model.z_shape)
+    chunks = th.as_tensor(demo_a.actions[:n, 0, z_size:]).reshape(n, *model.a_shape)
+    expert = VLAPolicy.load(pretrained).expert
+    with th.no_grad():
+        z_projection = model.reference_projection()(th.as_tensor(demo_a.observations[:n, 0]))
+        error = {name: (expert.act(latent) - chunks).pow(2).mean().item()
+                 for name, latent in (("inverted", z), ("projection", z_projection))}
+    assert error["inverted"] < 0.8 * error["projection"]
+    assert not th.allclose(z, z_projection)
+
+
+def test_invert_expert_treats_rows_alone_and_leaves_the_expert(pretrained):
+    from tempo_sb3.demo_replay import invert_expert
+
+    expert = VLAPolicy.load(pretrained).expert.requires_grad_(False)
+    before = snapshot(expert)
+    g = th.Generator().manual_seed(0)
+    z, chunks = th.randn(6, 2, 16, generator=g), th.rand(6, 10, 7, generator=g) * 2 - 1
+    together = invert_expert(expert, z, chunks, steps=5)
+    apart = th.cat([invert_expert(expert, z[i:i + 1], chunks[i:i + 1], steps=5) for i in range(6)])
+    th.testing.assert_close(together, apart, rtol=1e-4, atol=1e-5)
+    th.testing.assert_close(invert_expert(expert, z, chunks, steps=0), z)
+    assert not changed(before, expert) and not th.allclose(together, z)
+
+
 def test_n_step_returns_sum_rewards_up_to_the_instructions_end():
     from tempo_sb3.buffers import latent_buffer
 
@@ -280,6 +311,7 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(bc_q_floor=0), "bc_q_floor must be a number > 0, got 0"),
     (dict(actor_adam_eps=-1.0), "actor_adam_eps must be a number > 0, got -1.0"),
     (dict(n_steps=0), "n_steps must be a positive int, got 0"),
+    (dict(demo_inversion_steps=-1), "demo_inversion_steps must be a non-negative int, got -1"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
