@@ -72,6 +72,24 @@ def test_cosine_is_one_toward_the_critics_optimum_and_minus_one_away(env, pretra
     assert (row["q_demo"] > row["q_policy"]) == (sign > 0)
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_semantic_cosine_points_at_the_latent_that_inverts_the_expert(env, pretrained, sign):
+    from tempo_sb3.demo_replay import invert_expert
+
+    script = load_script()
+    model = TEMPO("VLAPolicy", env, pretrained=pretrained, learning_starts=10, buffer_size=100, seed=0)
+    one = {k: np.repeat(v[:1], 8, axis=0) for k, v in frames(env).items()}  # one frame, so one z_demo for all rows
+    demo = np.full((8, 10, 7), 0.5, np.float32)
+    with th.no_grad():
+        z = model.policy.projection(model.policy.backbone(model.policy.obs_to_tensor(one)[0]))
+    z_demo = invert_expert(model.loops["action"].reference, z[:1], th.as_tensor(demo[:1]), steps=10)
+    model.loops["semantic"].critic.q1 = DistanceCritic(z_demo[0], sign)
+    row = script.alignment(model, one, demo, inversion_steps=10)["semantic"]
+    assert row["cos"] == pytest.approx(sign, abs=1e-4)
+    assert row["demo_preferred"] == (1.0 if sign > 0 else 0.0)
+    assert "semantic" not in script.alignment(model, one, demo, inversion_steps=0)
+
+
 def test_the_command_scores_saved_models_and_refuses_a_policy_file(env, pretrained, recording, tmp_path, capsys):
     script = load_script()
     for algo in (TEMPO, FlowerRL):
@@ -80,8 +98,11 @@ def test_the_command_scores_saved_models_and_refuses_a_policy_file(env, pretrain
     models = [str(tmp_path / "TEMPO.zip"), str(tmp_path / "FlowerRL.zip")]
     assert script.main(["--model", *models, "--demos", str(recording), "--frames", "4"]) == 0
     out = capsys.readouterr().out
-    assert "TEMPO" in out and "FlowerRL" in out and "cos" in out
+    assert "TEMPO" in out and "FlowerRL" in out and "cos" in out and "Q^s(h, z)" in out
     assert script.main(["--model", pretrained, "--demos", str(recording), "--frames", "4"]) == 2
     assert "not a saved TEMPO / FlowerRL model" in " ".join(capsys.readouterr().err.split())  # rich wraps lines
     with pytest.raises(SystemExit):
         script.main(["--model", *models, "--demos", str(recording), "--frames", "0"])
+    with pytest.raises(SystemExit):
+        script.main(["--model", *models, "--demos", str(recording), "--inversion-steps", "-1"])
+    assert "--inversion-steps must be a non-negative int, got -1" in capsys.readouterr().err
