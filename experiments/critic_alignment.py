@@ -131,8 +131,7 @@ def main(argv=None) -> int:
     except ValueError as error:
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return 2
-    title = f"critics against {args.frames} recorded chunks of {' '.join(args.demos)}"
-    table = Table(title=title)
+    table = Table(title=f"critics against {args.frames} recorded chunks of {' '.join(args.demos)}")
     for column in ("model", "algorithm", "chunks trained", "critic", "cos(∂Q/∂x, x_demo − x)", "cos > 0",
                    "Q(x_demo) > Q(x)", "mean Q(x)", "mean Q(x_demo)"):
         table.add_column(column)

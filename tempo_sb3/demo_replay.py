@@ -70,7 +70,7 @@ def _as_space(policy, obs: dict) -> dict:
     return out
 
 
-INVERSION_LR = 0.03  # Adam's step on z; on held-out scene-D chunks 25 steps take the SFT expert's MSE from 0.15 to 0.05
+INVERSION_LR = 0.03  # Adam's step on z
 
 
 def invert_expert(expert, z: th.Tensor, actions: th.Tensor, steps: int, lr: float = INVERSION_LR) -> th.Tensor:
