@@ -65,8 +65,7 @@ def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
     settings = model_env_settings(policy)
     env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
                                     settings.get("resolutions"))
-    # worker processes load the model from its file; one process uses the copy loaded here
-    policy_factory = functools.partial(make_policy, "model", seed, model=policy if workers == 1 else path)
+    policy_factory = functools.partial(make_policy, "model", seed, model=policy)  # pickles to workers (~1 MB)
     return summarize(run_chains_parallel(env_factory, policy_factory, range(n_chains), workers=workers))
 
 

@@ -165,9 +165,9 @@ def main(argv=None) -> int:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None)),
-        # worker processes load the model from its file; one process uses the copy parse_args loaded
+        # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
-                          model=args.loaded_model if args.workers == 1 else args.model),
+                          model=args.loaded_model),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)

@@ -535,13 +535,14 @@ def _make_env(scene: str, static_resolution: int, gripper_resolution: int):
 
 
 def _progress(disable: bool):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from envs.progress import LoggedProgress
 
     columns = (TextColumn("[bold]episodes"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[frames]} frames, {task.fields[fps]:.0f} frames/s"), TimeElapsedColumn(),
                TimeRemainingColumn())
-    return Progress(*columns, disable=disable, transient=False)
+    return LoggedProgress(*columns, disable=disable, transient=False)
 
 
 def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, seed: int = 0,

@@ -21,10 +21,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from envs.checks import positive_int
+from envs.progress import LoggedProgress
 
 CHAIN_LENGTH = 5
 
@@ -93,10 +94,10 @@ def run_chain(env, policy: Callable, chain_id: int) -> ChainResult:
     return result
 
 
-def _progress(disable: bool) -> Progress:
+def _progress(disable: bool) -> LoggedProgress:
     columns = (TextColumn("[bold]chains"), BarColumn(), MofNCompleteColumn(),
                TextColumn("avg len {task.fields[avg]:.2f}"), TimeElapsedColumn(), TimeRemainingColumn())
-    return Progress(*columns, disable=disable, transient=False)
+    return LoggedProgress(*columns, disable=disable, transient=False)
 
 
 def run_chains(env, policy: Callable, chain_ids: Sequence[int], progress: bool = True) -> list[ChainResult]:

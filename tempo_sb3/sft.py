@@ -24,10 +24,11 @@ from typing import Sequence
 
 import numpy as np
 import torch as th
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from envs.checks import positive_int
+from envs.progress import LoggedProgress
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
@@ -282,7 +283,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     start, losses = time.time(), []
     columns = (TextColumn("SFT"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.4f}"),
                TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, disable=not progress) as bar:
+    with LoggedProgress(*columns, disable=not progress) as bar:
         task = bar.add_task("sft", total=config.steps, completed=step, loss=float("nan"))
         while step < config.steps:
             if config.minutes is not None and before + time.time() - start > 60 * config.minutes:

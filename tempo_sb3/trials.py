@@ -13,8 +13,10 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+from envs.progress import LoggedProgress
 
 
 def run_trial(env, policy: Callable, seed: int) -> dict:
@@ -33,7 +35,7 @@ def run_trials(env, policy: Callable, seeds: Sequence[int], progress: bool = Tru
     results = []
     columns = (TextColumn("[bold]trials"), BarColumn(), MofNCompleteColumn(),
                TextColumn("success {task.fields[rate]:.0%}"), TimeElapsedColumn())
-    with Progress(*columns, disable=not progress) as bar:
+    with LoggedProgress(*columns, disable=not progress) as bar:
         job = bar.add_task("trials", total=len(seeds), rate=0.0)
         for seed in seeds:
             results.append(run_trial(env, policy, seed))
