@@ -154,6 +154,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--policy-kwargs", type=json_object, default={},
                      help='VLAPolicy kwargs as JSON, e.g. \'{"backbone_kwargs": {"hidden": 512}}\'')
     sft.add_argument("--ema", type=float, default=None, help="EMA decay of the exported weights (e.g. 0.999)")
+    sft.add_argument("--lang-noise", type=float, default=0.0,
+                     help="norm of Gaussian noise on the (unit) instruction embedding, so held-out paraphrases land "
+                          "among the training ones (0: off)")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
@@ -201,7 +204,7 @@ def main(argv=None) -> int:
 
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
-                       lr_schedule=args.lr_schedule, policy_kwargs=args.policy_kwargs,
+                       lr_schedule=args.lr_schedule, lang_noise=args.lang_noise, policy_kwargs=args.policy_kwargs,
                        save_every=args.save_freq, seed=args.seed, threads=args.threads)
     try:
         summary = train_sft(config, progress=not args.no_progress)

@@ -52,6 +52,7 @@ class SFTConfig:
     min_lr_ratio: float = 0.05
     ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
+    lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -69,6 +70,8 @@ class SFTConfig:
             raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not 0 <= self.min_lr_ratio <= 1:
             raise ValueError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio!r}")
+        if not 0 <= self.lang_noise <= 1:
+            raise ValueError(f"lang_noise must be in [0, 1] (the embedding has norm 1), got {self.lang_noise!r}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if not self.demos:
@@ -150,11 +153,20 @@ class DemoDataset:
     def __len__(self) -> int:
         return len(self.actions)
 
-    def batch(self, index: np.ndarray, rng: np.random.Generator) -> tuple[dict, np.ndarray]:
+    def batch(self, index: np.ndarray, rng: np.random.Generator, lang_noise: float = 0.0) -> tuple[dict, np.ndarray]:
         obs = {k: v[index] for k, v in self.obs.items()}
         choice = rng.integers(self.paraphrases.shape[1], size=len(index))
         obs["lang"] = self.paraphrases[self.tasks[index], choice]
+        if lang_noise:
+            obs["lang"] = obs["lang"] + embedding_noise(rng, obs["lang"].shape, lang_noise)
         return obs, self.actions[index]
+
+
+def embedding_noise(rng: np.random.Generator, shape: tuple, norm: float) -> np.ndarray:
+    """Isotropic Gaussian noise whose rows have norm ≈ ``norm``: CALVIN's held-out instruction of a task sits at
+    cosine ≈ 0.9 from its training paraphrases (distance ≈ 0.45), where a policy that saw only a few exact points
+    per task has never been; noise teaches it the neighbourhood."""
+    return (rng.standard_normal(shape) * (norm / np.sqrt(shape[-1]))).astype(np.float32)
 
 
 def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Tensor:
@@ -288,7 +300,8 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
         while step < config.steps:
             if config.minutes is not None and before + time.time() - start > 60 * config.minutes:
                 break
-            obs, actions = _to_tensors(*dataset.batch(rng.integers(len(dataset), size=config.batch_size), rng))
+            index = rng.integers(len(dataset), size=config.batch_size)
+            obs, actions = _to_tensors(*dataset.batch(index, rng, config.lang_noise))
             if config.backbone == "rgb":
                 for key in IMAGE_KEYS:
                     obs[key] = random_shift(obs[key], config.augment_shift, generator)

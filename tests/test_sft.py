@@ -80,6 +80,19 @@ def test_sft_refuses_bad_settings(recording, tmp_path):
         train_sft(_config(recording, tmp_path / "other", steps=0), progress=False)
     with pytest.raises(ValueError, match="lr_schedule must be one of .*got 'linear'"):
         train_sft(_config(recording, tmp_path / "other", lr_schedule="linear"), progress=False)
+    with pytest.raises(ValueError, match="lang_noise must be in .*got 1.5"):
+        train_sft(_config(recording, tmp_path / "other", lang_noise=1.5), progress=False)
+
+
+def test_lang_noise_moves_only_the_instruction_by_about_its_norm(recording):
+    data = DemoDataset([recording], "state", chunk=10)
+    index = np.arange(min(len(data), 256))
+    clean_obs, clean_actions = data.batch(index, np.random.default_rng(5))
+    noisy_obs, noisy_actions = data.batch(index, np.random.default_rng(5), lang_noise=0.3)
+    shift = np.linalg.norm(noisy_obs["lang"] - clean_obs["lang"], axis=1)
+    assert abs(shift.mean() - 0.3) < 0.02 and shift.std() > 0
+    np.testing.assert_array_equal(noisy_actions, clean_actions)
+    np.testing.assert_array_equal(noisy_obs["robot_obs"], clean_obs["robot_obs"])
 
 
 def test_cosine_schedule_warms_up_then_decays_to_its_floor():
