@@ -60,9 +60,10 @@ class ExpertPolicy:
         return self.expert(obs)
 
 
-def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None) -> gym.Env:
+def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None,
+             instructions: str = "eval") -> gym.Env:
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
-                    **(resolutions or {}))
+                    instructions=instructions, **(resolutions or {}))
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True):
@@ -89,6 +90,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--first-seed", type=int, default=0, help="--env: the first trial's reset seed")
     parser.add_argument("--n-chains", type=int, default=1000, help="evaluation chains, from the first (max 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness (reseeded per chain)")
+    parser.add_argument("--instructions", choices=("eval", "train"), default="eval",
+                        help="eval: CALVIN's held-out instructions (its protocol); train: each subtask's first training "
+                             "paraphrase, a diagnostic of what unseen wording costs")
     parser.add_argument("--obs-mode", choices=("rgb", "state"), default=None,
                         help="observations (state: no cameras); default rgb for random, state for expert")
     parser.add_argument("--action-chunk", type=int, default=None,
@@ -118,6 +122,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
     require(parser, positive_int, args, "--trials", "--workers")
+    if args.env is not None and args.instructions != "eval":
+        parser.error("--instructions is for CALVIN's chains; the real-robot replicas have one instruction each")
     if args.env is not None and args.policy == "expert":
         parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
     if args.obs_mode is None:
@@ -164,7 +170,8 @@ def main(argv=None) -> int:
     if args.env is not None:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
-        functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None)),
+        functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
+                          args.instructions),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
                           model=args.loaded_model),
@@ -172,9 +179,12 @@ def main(argv=None) -> int:
     )
     summary = summarize(results)
     summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
-                   obs_mode=args.obs_mode, action_chunk=args.action_chunk)
+                   obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions)
     console = Console()
     print_summary(summary, console)
+    if args.instructions == "train":
+        console.print("[yellow]instructions: training paraphrases, not CALVIN's held-out ones (a diagnostic, not the "
+                      "protocol)")
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
         console.print(f"wrote {args.json}")

@@ -31,6 +31,7 @@ TRAIN_BLOCK = 192  # training chains are drawn in blocks of one chain per start 
 OBS_MODES = ("rgb", "state")
 ACTION_MODES = ("relative", "absolute")
 CHAIN_SPLITS = ("train", "eval")
+INSTRUCTION_SETS = ("eval", "train")  # what an evaluation chain's subtasks are called: CALVIN's held-out words, or not
 RESET_OPTIONS = ("chain",)
 # Absolute actions: TCP position inside a box around the table, Euler angles, gripper.
 ABS_LOW = np.array([-0.7, -0.8, 0.25, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
@@ -55,11 +56,15 @@ class CalvinReplicaEnv(ReplicaEnv):
         action_mode: str = "relative",
         chains: str = "train",
         render_mode: str | None = None,
+        instructions: str = "eval",
     ):
         self.cfg = scene_config(scene)
         self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
         self.action_mode = _choice("action_mode", action_mode, ACTION_MODES)
         self.chain_split = _choice("chains", chains, CHAIN_SPLITS)
+        # "train": evaluation chains say each subtask with its first training paraphrase instead of CALVIN's held-out
+        # instruction; not CALVIN's protocol, a diagnostic of how much a policy loses to unseen wording
+        self.eval_instructions = _choice("instructions", instructions, INSTRUCTION_SETS)
         self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
         static_resolution = check_resolution("static_resolution", static_resolution)
         gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
@@ -144,7 +149,8 @@ class CalvinReplicaEnv(ReplicaEnv):
             self.subtask_index = 0
             self._set_physical_state(self.chain.initial_state)
         rng = self.np_random if self._split == "train" else None
-        self.instruction = instruction_for(self.task, split=self._split, rng=rng)
+        words = "train" if self._split == "eval" and self.eval_instructions == "train" else self._split
+        self.instruction = instruction_for(self.task, split=words, rng=rng)
         self._lang = embed_instruction(self.instruction)
         self._start_info = self.get_info()
         self._steps, self._last_success = 0, False

@@ -124,6 +124,20 @@ def test_same_seed_same_observations():
     assert any(not np.array_equal(x["scene_obs"], y["scene_obs"]) for x, y in zip(a, c))
 
 
+def test_eval_chains_can_say_their_tasks_in_training_words():
+    from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
+
+    env = make(obs_mode="state", instructions="train")
+    chain = envs.make_chains(1000)[3]
+    obs, info = env.reset(options={"chain": 3})
+    assert info["chain_split"] == "eval" and info["task"] == chain.tasks[0]
+    assert info["instruction"] == TRAIN_INSTRUCTIONS[chain.tasks[0]][0]
+    np.testing.assert_allclose(obs["lang"], embed_instruction(info["instruction"]), atol=1e-6)
+    env.close()
+    with pytest.raises(ValueError, match="instructions='heldout'"):
+        make(obs_mode="state", instructions="heldout")
+
+
 def test_training_chains_are_not_evaluation_chains():
     env = make(obs_mode="state")
     eval_pairs = {(tuple(c.initial_state.items()), c.tasks) for c in envs.make_chains(1000)}
