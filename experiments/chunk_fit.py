@@ -6,7 +6,10 @@
 
 For ``--frames`` usable frames drawn with ``--seed`` (the same frames for every model), each model predicts its
 deterministic chunk and the table gives the mean squared error against the recorded chunk, next to the recorded
-chunks' variance (what predicting their mean would score), and how often the gripper command has the recorded sign.
+chunks' variance (what predicting their mean would score), the error of the chunk's first and last action, and how
+often the gripper command has the recorded sign. An expert whose action is a function of the observation can be
+fitted best on the first action (the state is seen, the later ones depend on what follows); equal errors say the
+recorded actions depend on something the observation does not hold.
 A policy that fits its own training frames and still fails in closed loop is compounding its errors, not
 underfitting. The models must share one observation mode (state or rgb) and chunk size: the frames are loaded once.
 """
@@ -38,7 +41,8 @@ def predicted_chunks(policy, obs: dict) -> np.ndarray:
 
 def fit_row(policy, obs: dict, target: np.ndarray) -> dict:
     pred = predicted_chunks(policy, obs).reshape(target.shape)
-    return dict(mse=float(((pred - target) ** 2).mean()),
+    error = (pred - target) ** 2
+    return dict(mse=float(error.mean()), first_mse=float(error[:, 0].mean()), last_mse=float(error[:, -1].mean()),
                 gripper_agree=float((np.sign(pred[..., 6]) == np.sign(target[..., 6])).mean()))
 
 
@@ -57,12 +61,13 @@ def main(argv=None) -> int:
         return 2
     table = Table(title=f"open-loop chunk fit on {args.frames} frames of {' '.join(args.demos)} "
                         f"(recorded chunks' variance {target.var(axis=0).mean():.3f})")
-    for column in ("model", "MSE", "gripper sign agrees"):
+    for column in ("model", "MSE", "first action's MSE", "last action's MSE", "gripper sign agrees"):
         table.add_column(column)
     for path, policy in policies.items():
         policy.set_training_mode(False)
         row = fit_row(policy, obs, target)
-        table.add_row(path, f"{row['mse']:.3f}", f"{row['gripper_agree']:.1%}")
+        table.add_row(path, f"{row['mse']:.3f}", f"{row['first_mse']:.3f}", f"{row['last_mse']:.3f}",
+                      f"{row['gripper_agree']:.1%}")
     Console().print(table)
     return 0
 
