@@ -68,7 +68,9 @@ def main(argv=None) -> int:
         row = fit_row(policy, obs, target)
         table.add_row(path, f"{row['mse']:.3f}", f"{row['first_mse']:.3f}", f"{row['last_mse']:.3f}",
                       f"{row['gripper_agree']:.1%}")
-    Console().print(table)
+    console = Console()
+    console.width = max(console.width, 120)  # the models' paths stay whole
+    console.print(table)
     return 0
 
 

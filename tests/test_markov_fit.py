@@ -1,0 +1,53 @@
+"""experiments/markov_fit.py: the commanded target rebuilt from a recording is the env's own."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401
+from envs.experts import ScriptedExpert
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "markov_fit.py"
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("markov_fit", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rebuilt_targets_follow_the_env_through_a_reset_and_the_expert(script):
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", chains="eval")
+    expert = ScriptedExpert(env)
+    obs, _ = env.reset(options={"chain": 0})
+    expert.reset()
+    robot_obs, actions, true_positions, true_eulers = [], [], [], []
+    for _ in range(60):
+        robot = env.unwrapped.robot
+        true_positions.append(robot.target_pos.copy()), true_eulers.append(robot.target_orn.copy())
+        jitter = np.random.default_rng(len(actions)).normal(0, 0.3, 7) * np.r_[np.ones(6), 0]  # as the recorder's
+        action = np.clip(expert(obs) + jitter, -1, 1)
+        robot_obs.append(obs["robot_obs"]), actions.append(action.astype(np.float32))
+        obs, *_ = env.step(actions[-1])
+    env.close()
+    positions, eulers = script.commanded_targets(np.array(robot_obs), np.array(actions))
+    np.testing.assert_allclose(positions, np.array(true_positions), atol=1e-5)
+    np.testing.assert_allclose(eulers, np.array(true_eulers), atol=1e-5)
+    assert np.linalg.norm(positions - np.array(robot_obs)[:, :3], axis=1).max() > 0.005  # the target did run ahead
+
+
+def test_targets_stop_at_the_workspace_wall(script):
+    from envs.robot import WORKSPACE_HIGH
+
+    start = np.zeros((1, 15), np.float32)
+    start[0, :3] = WORKSPACE_HIGH - [0, 0, 0.01]
+    up = np.tile(np.array([0, 0, 1, 0, 0, 0, 1], np.float32), (4, 1))
+    positions, _ = script.commanded_targets(np.repeat(start, 4, axis=0), up)
+    np.testing.assert_allclose(positions[:, 2], [WORKSPACE_HIGH[2] - 0.01] + [WORKSPACE_HIGH[2]] * 3, atol=1e-6)
