@@ -6,11 +6,13 @@
 The expert computes each action from the commanded target pose (``experiments/target_lag.py``), which
 ``robot_obs`` does not hold. A recording does not store it either, but it can be rebuilt: each episode starts from a
 reset, where the target is put on the TCP, and every recorded action then moves it (``Robot.apply_relative_action``:
-position clipped to the workspace, orientation wrapped). Two MLPs of the same size regress the next action (7-D) on
-the same frames (successful segments, unperturbed actions): one on ``robot_obs``, ``scene_obs`` and the task's
-one-hot, the other on the same plus target - TCP (position and orientation). Language is left out on purpose (the
-task is given exactly), so that what the first cannot fit is what the observation does not determine. The table
-gives the held-out mean squared error and R^2 of each, overall and for translation, rotation and gripper.
+position clipped to the workspace, orientation wrapped). Three MLPs of the same size regress the next action (7-D)
+on the same frames (successful segments, unperturbed actions): one on ``robot_obs``, ``scene_obs`` and the task's
+one-hot; one on the same plus target - TCP (position and orientation); one on the same plus the ``HISTORY``
+actions sent before the frame (zeros before the episode's first), which a policy could be given, as it sent them.
+Language is left out on purpose (the task is given exactly), so that what the first cannot fit is what the
+observation does not determine. The table gives the held-out mean squared error and R^2 of each, overall and for
+translation, rotation and gripper.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from envs.robot import MAX_REL_ORN, MAX_REL_POS, WORKSPACE_HIGH, WORKSPACE_LOW, 
 
 TASKS = sorted(TRAIN_INSTRUCTIONS)
 GROUPS = {"all": slice(0, 7), "translation": slice(0, 3), "rotation": slice(3, 6), "gripper": slice(6, 7)}
+HISTORY = 10  # actions: one chunk
 
 
 def commanded_targets(robot_obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,15 +49,18 @@ def commanded_targets(robot_obs: np.ndarray, actions: np.ndarray) -> tuple[np.nd
 
 
 def frames(directories) -> dict[str, np.ndarray]:
-    """``observed`` (robot_obs, scene_obs, task one-hot), ``lag`` (target - TCP, 6) and ``action`` of every usable
-    frame."""
-    parts = {"observed": [], "lag": [], "action": []}
+    """``observed`` (robot_obs, scene_obs, task one-hot), ``lag`` (target - TCP, 6), ``history`` (the HISTORY actions
+    before, oldest first, 7 * HISTORY) and ``action`` of every usable frame."""
+    parts = {"observed": [], "lag": [], "history": [], "action": []}
     for directory in map(Path, directories):
         for entry in read_manifest(directory)["shards"]:
             shard = load_shard(directory / entry["file"])
             robot, actions = shard["robot_obs"], shard["rel_actions"]
             positions, eulers = commanded_targets(robot, actions)
             lag = np.concatenate([positions - robot[:, :3], wrap_angle(eulers - robot[:, 3:6])], axis=1)
+            padded = np.concatenate([np.zeros((HISTORY, 7), actions.dtype), actions])
+            history = np.lib.stride_tricks.sliding_window_view(padded[:-1], HISTORY, axis=0)  # (T, 7, HISTORY)
+            history = history.transpose(0, 2, 1).reshape(len(actions), -1)
             for seg in shard["segments"]:
                 if not seg["success"]:
                     continue
@@ -64,6 +70,7 @@ def frames(directories) -> dict[str, np.ndarray]:
                 task[:, TASKS.index(seg["task"])] = 1
                 parts["observed"].append(np.concatenate([robot[span], shard["scene_obs"][span], task], axis=1))
                 parts["lag"].append(lag[span])
+                parts["history"].append(history[span])
                 parts["action"].append(actions[span])
     if not parts["action"]:
         raise ValueError(f"no usable frames in {list(map(str, directories))}")
@@ -123,9 +130,10 @@ def main(argv=None) -> int:
     table.add_column("inputs")
     for name in GROUPS:
         table.add_column(name)
-    for label, with_lag in (("robot_obs, scene_obs, task", False), ("the same + target - TCP", True)):
+    for label, extra in (("robot_obs, scene_obs, task", None), ("the same + target - TCP", "lag"),
+                         (f"the same + the {HISTORY} actions before", "history")):
         def inputs(data):
-            return np.concatenate([data["observed"], data["lag"]], axis=1) if with_lag else data["observed"]
+            return data["observed"] if extra is None else np.concatenate([data["observed"], data[extra]], axis=1)
 
         model = fit(inputs(train), train["action"], args.steps, args.seed)
         row = scores(model, inputs(test), test["action"])

@@ -51,3 +51,18 @@ def test_targets_stop_at_the_workspace_wall(script):
     up = np.tile(np.array([0, 0, 1, 0, 0, 0, 1], np.float32), (4, 1))
     positions, _ = script.commanded_targets(np.repeat(start, 4, axis=0), up)
     np.testing.assert_allclose(positions[:, 2], [WORKSPACE_HIGH[2] - 0.01] + [WORKSPACE_HIGH[2]] * 3, atol=1e-6)
+
+
+def test_history_holds_the_actions_before_each_frame(script, recording):
+    from envs.demos import load_shard, read_manifest
+
+    data = script.frames([recording])
+    assert data["history"].shape == (len(data["action"]), 7 * script.HISTORY)
+    entry = read_manifest(recording)["shards"][0]
+    shard = load_shard(Path(recording) / entry["file"])
+    seg = next(s for s in shard["segments"] if s["success"])
+    t = next(t for t in range(seg["start"] + script.HISTORY, seg["end"]) if not shard["perturbed"][t])
+    row = int(np.flatnonzero((data["action"] == shard["rel_actions"][t]).all(1)
+                             & (data["observed"][:, :15] == shard["robot_obs"][t]).all(1))[0])
+    np.testing.assert_array_equal(data["history"][row].reshape(script.HISTORY, 7),
+                                  shard["rel_actions"][t - script.HISTORY:t])
