@@ -64,7 +64,7 @@ def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
     policy = load_model(path)
     settings = model_env_settings(policy)
     env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
-                                    settings.get("resolutions"))
+                                    settings.get("resolutions"), "eval", settings.get("action_history", 0))
     policy_factory = functools.partial(make_policy, "model", seed, model=policy)  # pickles to workers (~1 MB)
     return summarize(run_chains_parallel(env_factory, policy_factory, range(n_chains), workers=workers))
 

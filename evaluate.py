@@ -61,9 +61,9 @@ class ExpertPolicy:
 
 
 def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None,
-             instructions: str = "eval") -> gym.Env:
+             instructions: str = "eval", action_history: int = 0) -> gym.Env:
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
-                    instructions=instructions, **(resolutions or {}))
+                    instructions=instructions, action_history=action_history, **(resolutions or {}))
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True):
@@ -171,7 +171,7 @@ def main(argv=None) -> int:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
-                          args.instructions),
+                          args.instructions, getattr(args, "action_history", 0)),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
                           model=args.loaded_model),

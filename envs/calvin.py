@@ -272,8 +272,9 @@ def observation(env, scene, render: bool) -> dict:
     return obs
 
 
-def make_calvin_env(action_chunk: int | None = None, **kwargs) -> gym.Env:
-    """Entry point of ``CalvinReplica-{A,B,C,D}-v0``: the 7-D env, or the chunk env when ``action_chunk`` is set."""
+def make_calvin_env(action_chunk: int | None = None, action_history: int = 0, **kwargs) -> gym.Env:
+    """Entry point of ``CalvinReplica-{A,B,C,D}-v0``: the 7-D env, or the chunk env when ``action_chunk`` is set;
+    ``action_history`` > 0 adds the last actions executed to the observation (``envs.chunk.ActionHistory``)."""
     from envs.chunk import with_action_chunk
 
-    return with_action_chunk(CalvinReplicaEnv(**kwargs), action_chunk)
+    return with_action_chunk(CalvinReplicaEnv(**kwargs), action_chunk, action_history)

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 MAX_CHUNK = 360
+PREVIOUS_ACTIONS = "previous_actions"  # ActionHistory's observation key
 
 
 class ActionChunkEnv(gym.Wrapper):
@@ -38,6 +39,43 @@ class ActionChunkEnv(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def with_action_chunk(env: gym.Env, action_chunk: int | None) -> gym.Env:
-    """The env itself (7-D actions) when ``action_chunk`` is None, else its chunk-level wrapper."""
-    return env if action_chunk is None else ActionChunkEnv(env, action_chunk)
+class ActionHistory(gym.Wrapper):
+    """Adds ``previous_actions`` to the Dict observation: the last ``length`` 7-D control actions executed, oldest
+    first, zeros before the chain's first (a reset that starts a chain clears them; one that continues it after a
+    success keeps them, as the arm keeps moving toward its target).
+
+    CALVIN's actions accumulate on a commanded target pose that ``robot_obs`` does not show; the actions just sent
+    tell a policy where that target is (``experiments/markov_fit.py``). Not part of CALVIN's observation: opt in with
+    ``action_history=N``.
+    """
+
+    def __init__(self, env: gym.Env, length: int):
+        if isinstance(length, bool) or not isinstance(length, (int, np.integer)) or not 1 <= length <= MAX_CHUNK:
+            raise ValueError(f"action_history={length!r}: expected an int in [1, {MAX_CHUNK}]")
+        super().__init__(env)
+        self.length = int(length)
+        self.history = np.zeros((self.length, 7), np.float32)
+        self.observation_space = spaces.Dict({**env.observation_space.spaces, PREVIOUS_ACTIONS: spaces.Box(
+            -1.0, 1.0, (self.length, 7), np.float32)})
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        if info["subtask_index"] == 0:
+            self.history[:] = 0
+        return self._with_history(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        rows = np.clip(np.asarray(action, np.float32).reshape(-1, 7), -1, 1)[:info.get("control_steps", 1)]
+        self.history = np.concatenate([self.history, rows])[-self.length:]
+        return self._with_history(obs), reward, terminated, truncated, info
+
+    def _with_history(self, obs: dict) -> dict:
+        return {**obs, PREVIOUS_ACTIONS: self.history.copy()}
+
+
+def with_action_chunk(env: gym.Env, action_chunk: int | None, action_history: int = 0) -> gym.Env:
+    """The env itself (7-D actions) when ``action_chunk`` is None, else its chunk-level wrapper; with
+    ``action_history`` > 0, observations also hold the actions executed last (``ActionHistory``)."""
+    env = env if action_chunk is None else ActionChunkEnv(env, action_chunk)
+    return ActionHistory(env, action_history) if action_history else env

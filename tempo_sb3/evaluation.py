@@ -25,6 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsed
 from rich.table import Table
 
 from envs.checks import positive_int
+from envs.chunk import PREVIOUS_ACTIONS
 from envs.progress import LoggedProgress
 
 CHAIN_LENGTH = 5
@@ -239,10 +240,12 @@ def load_model(path):
 
 def model_env_settings(model) -> dict:
     """The env settings a saved policy (a path or a loaded VLAPolicy) was built for: obs_mode, action_chunk, camera
-    resolutions."""
+    resolutions, action_history (only where it sees previous actions)."""
     policy = load_model(model)
     space = policy.observation_space
     settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
+    if PREVIOUS_ACTIONS in space.spaces:
+        settings["action_history"] = int(space[PREVIOUS_ACTIONS].shape[0])
     if policy.obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
         settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[1]),
                                        gripper_resolution=int(space["rgb_gripper"].shape[1]))

@@ -28,8 +28,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsed
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from envs.checks import positive_int
-from envs.progress import LoggedProgress
+from envs.chunk import PREVIOUS_ACTIONS
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
+from envs.progress import LoggedProgress
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
@@ -53,6 +54,7 @@ class SFTConfig:
     ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
     lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
+    action_history: int = 0  # > 0: the policy also sees the last N actions sent (envs.chunk.ActionHistory); state only
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -70,6 +72,11 @@ class SFTConfig:
             raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not 0 <= self.min_lr_ratio <= 1:
             raise ValueError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio!r}")
+        if isinstance(self.action_history, bool) or not isinstance(self.action_history, int) or self.action_history < 0:
+            raise ValueError(f"action_history must be a non-negative int, got {self.action_history!r}")
+        if self.action_history and self.backbone != "state":
+            raise ValueError(f"action_history={self.action_history} needs the state backbone (the rgb backbone does "
+                             f"not read previous actions), got backbone {self.backbone!r}")
         if not 0 <= self.lang_noise <= 1:
             raise ValueError(f"lang_noise must be in [0, 1] (the embedding has norm 1), got {self.lang_noise!r}")
         if self.ema is not None and not 0 < self.ema < 1:
@@ -109,11 +116,12 @@ def recording_env_id(directories: Sequence[str | Path]) -> str:
 class DemoDataset:
     """All usable frames of one or more recordings, in memory, with their target chunks."""
 
-    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10):
+    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0):
         from envs.demos import iter_segments
 
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
-        columns = {k: [] for k in keys}
+        columns = {k: [] for k in keys + ([PREVIOUS_ACTIONS] if action_history else [])}
+        shard, shard_end, before = None, 0, np.zeros((action_history, 7), np.float32)
         targets, tasks, scenes = [], [], []
         self.n_segments = 0
         self.task_names: list[str] = []
@@ -123,6 +131,16 @@ class DemoDataset:
             for seg in iter_segments(directory, success=True):
                 n = seg["end"] - seg["start"]
                 actions = seg["rel_actions"]
+                if action_history:  # the actions executed before each frame, across the shard's earlier segments
+                    if (directory, seg["shard"]) != shard:
+                        shard, shard_end, before = (directory, seg["shard"]), 0, np.zeros_like(before)
+                    if seg["start"] != shard_end:
+                        raise ValueError(f"{seg['shard']} of {directory}: a successful segment starts at frame "
+                                         f"{seg['start']}, after a gap; its action history is unknown")
+                    lead = np.concatenate([before, actions])
+                    history = np.lib.stride_tricks.sliding_window_view(lead[:-1], action_history, axis=0)
+                    history = history.transpose(0, 2, 1)  # (n, action_history, 7), oldest first
+                    shard_end, before = seg["end"], lead[-action_history:]
                 padded = np.concatenate([actions, np.tile(np.r_[np.zeros(6), actions[-1, 6]], (chunk - 1, 1))])
                 perturbed = np.concatenate([seg["perturbed"], np.zeros(chunk - 1, bool)])
                 window = np.lib.stride_tricks.sliding_window_view(np.arange(n + chunk - 1), chunk)[:n]
@@ -131,6 +149,8 @@ class DemoDataset:
                     continue
                 for k in keys:
                     columns[k].append(seg[k][keep])
+                if action_history:
+                    columns[PREVIOUS_ACTIONS].append(np.ascontiguousarray(history[keep], np.float32))
                 targets.append(padded[window[keep]].astype(np.float32))
                 if seg["task"] not in self.task_names:
                     self.task_names.append(seg["task"])
@@ -187,14 +207,16 @@ def make_policy(config: SFTConfig, observation_space, action_space):
     return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **config.policy_kwargs)
 
 
-def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64):
+def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64,
+               action_history: int = 0):
     """The chunk env's observation and action spaces (the policy is built for them)."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
 
+    history = dict(action_history=action_history) if action_history else {}
     env = gym.make(env_id, obs_mode=obs_mode, action_chunk=chunk,
-                   static_resolution=static_resolution, gripper_resolution=gripper_resolution)
+                   static_resolution=static_resolution, gripper_resolution=gripper_resolution, **history)
     spaces = env.observation_space, env.action_space
     env.close()
     return spaces
@@ -258,7 +280,8 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     config_path = out / CONFIG
     if config_path.exists():
         previous = json.loads(config_path.read_text())
-        mismatched = {k for k in ("backbone", "chunk", "policy_kwargs", "seed") if previous.get(k) != asdict(config)[k]}
+        mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed")
+                      if previous.get(k, 0 if k == "action_history" else None) != asdict(config)[k]}
         if mismatched:
             raise ValueError(f"{out} holds a run with other settings ({sorted(mismatched)}); use a new --out")
     config_path.write_text(json.dumps({**asdict(config), "demos": list(map(str, config.demos))}, indent=2))
@@ -266,10 +289,11 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     th.manual_seed(config.seed)
 
     env_id = recording_env_id(config.demos)
-    dataset = DemoDataset(config.demos, config.backbone, config.chunk)
+    dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history)
     observation_space, action_space = env_spaces(
         env_id, config.backbone, config.chunk,
-        *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64))
+        *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64),
+        action_history=config.action_history)
     policy = make_policy(config, observation_space, action_space)
     features = policy.backbone.raw_features({k: th.as_tensor(v[:200_000]) for k, v in dataset.obs.items()})
     policy.backbone.set_normalization(features.mean(0).numpy(), features.std(0).numpy())

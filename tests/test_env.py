@@ -277,3 +277,19 @@ def test_relative_actions_move_the_tcp_by_their_scale():
         obs, *_ = env.step(np.array([0, 0, 0, 0, 0, 0, 1], np.float32))
     np.testing.assert_allclose(obs["robot_obs"][:3] - start, (0, 0, 0.10), atol=0.01)
     env.close()
+
+
+def test_action_history_holds_the_last_actions_executed_and_clears_with_a_new_chain():
+    env = make(obs_mode="state", action_chunk=10, action_history=15, chains="eval")
+    obs, _ = env.reset(options={"chain": 0})
+    assert obs["previous_actions"].shape == (15, 7) and not obs["previous_actions"].any()
+    assert env.observation_space["previous_actions"].shape == (15, 7)
+    first, second = np.full((10, 7), 0.1, np.float32), np.full((10, 7), -0.2, np.float32)
+    env.step(first)
+    obs, *_ = env.step(second)
+    np.testing.assert_array_equal(obs["previous_actions"], np.concatenate([first[5:], second]))
+    obs, _ = env.reset(options={"chain": 1})
+    assert not obs["previous_actions"].any()
+    env.close()
+    with pytest.raises(ValueError, match="action_history=0.5"):
+        make(obs_mode="state", action_history=0.5)

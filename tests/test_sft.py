@@ -168,3 +168,27 @@ def test_a_loaded_policy_runs_like_its_file(evaluate_module, saved_policy):
         np.testing.assert_array_equal(from_file(obs), from_policy(obs))
     finally:
         env.close()
+
+
+# --- the previous actions as an input (--action-history) ----------------------------------------------------------
+def test_dataset_history_is_the_actions_executed_before_each_frame_across_segments(recording):
+    data = DemoDataset([recording], "state", chunk=10, action_history=10)
+    shard = demos.load_shard(Path(recording) / demos.read_manifest(recording)["shards"][0]["file"])
+    later = next(s for s in shard["segments"][1:] if s["success"])  # a frame whose history reaches back a segment
+    t = next(t for t in range(later["start"], later["start"] + 5) if not shard["perturbed"][t:t + 10].any())
+    row = int(np.flatnonzero((data.obs["robot_obs"] == shard["robot_obs"][t]).all(1))[0])
+    np.testing.assert_array_equal(data.obs["previous_actions"][row], shard["rel_actions"][t - 10:t])
+    first = int(np.flatnonzero((data.obs["robot_obs"] == shard["robot_obs"][0]).all(1))[0])
+    np.testing.assert_array_equal(data.obs["previous_actions"][first], np.zeros((10, 7)))  # before the episode
+
+
+def test_a_policy_with_action_history_trains_and_runs_under_evaluate(recording, tmp_path, evaluate_module):
+    summary = train_sft(_config(recording, tmp_path / "run", steps=5, action_history=10), progress=False)
+    policy = VLAPolicy.load(summary["policy"])
+    assert policy.observation_space["previous_actions"].shape == (10, 7)
+    argv = ["--model", summary["policy"], "--n-chains", "1", "--no-progress"]
+    assert evaluate_module.main(argv) == 0
+    with pytest.raises(ValueError, match="action_history=10 needs the state backbone"):
+        train_sft(_config(recording, tmp_path / "rgb", backbone="rgb", action_history=10), progress=False)
+    with pytest.raises(ValueError, match=r"other settings \(\['action_history'\]\)"):
+        train_sft(_config(recording, tmp_path / "run", steps=6), progress=False)

@@ -20,6 +20,8 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from envs.chunk import PREVIOUS_ACTIONS
+
 # Orientation entries (Euler angles) wrap at +-pi (the TCP's roll sits right at pi): they enter as sin and cos.
 ROBOT_ANGLES = slice(3, 6)  # TCP Euler, in both arms' robot_obs (Panda 15-D, xArm 14-D)
 # Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, calvin_spec.md) and
@@ -104,7 +106,8 @@ class _TokenFusion(nn.Module):
 
 
 class StateBackbone(nn.Module):
-    """h from (robot_obs, scene_obs, lang): ``state_tokens`` tokens from an MLP on the state, one language token."""
+    """h from (robot_obs, scene_obs, lang): ``state_tokens`` tokens from an MLP on the state, one language token.
+    An observation with ``previous_actions`` (``envs.chunk.ActionHistory``) has them in the MLP's input too."""
 
     keys = ("robot_obs", "scene_obs", "lang")
 
@@ -116,15 +119,18 @@ class StateBackbone(nn.Module):
         self.scene_angles = scene_angle_layout(observation_space["scene_obs"].shape[0], scene_angles)
         robot_dim = observation_space["robot_obs"].shape[0] + 3
         scene_dim = observation_space["scene_obs"].shape[0] + sum(s.stop - s.start for s in self.scene_angles)
-        self.normalizer = Normalizer(robot_dim + scene_dim)
-        self.state_mlp = nn.Sequential(nn.Linear(robot_dim + scene_dim, hidden), nn.GELU(),
+        self.history = PREVIOUS_ACTIONS in observation_space.spaces
+        history_dim = int(np.prod(observation_space[PREVIOUS_ACTIONS].shape)) if self.history else 0
+        self.normalizer = Normalizer(robot_dim + scene_dim + history_dim)
+        self.state_mlp = nn.Sequential(nn.Linear(robot_dim + scene_dim + history_dim, hidden), nn.GELU(),
                                        nn.Linear(hidden, state_tokens * token_dim))
         self.lang_in = nn.Linear(observation_space["lang"].shape[0], token_dim)
         self.fusion = _TokenFusion(self.n_tokens, token_dim, heads, layers)
 
     def raw_features(self, obs: dict) -> th.Tensor:
         scene = _with_sin_cos(obs["scene_obs"], self.scene_angles)
-        return th.cat([robot_features(obs["robot_obs"]), scene], dim=-1)
+        history = [obs[PREVIOUS_ACTIONS].flatten(1)] if self.history else []
+        return th.cat([robot_features(obs["robot_obs"]), scene, *history], dim=-1)
 
     def set_normalization(self, mean, std) -> None:
         self.normalizer.set(mean, std)
