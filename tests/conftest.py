@@ -1,9 +1,11 @@
 """State builders shared by the scripted-expert tests (tests/test_experts_*.py): envs, evaluation chains, start
 states set through ``set_state`` (test set-up writes the state; the expert only acts), and running the expert on the
-current subtask until its oracle fires."""
+current subtask until its oracle fires. Also ``load_experiment``, for the tests of experiments/ scripts."""
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -17,6 +19,15 @@ from envs.scene import BLOCK_Z, SLIDER_BLOCK_Z
 from envs.scene_configs import BLOCKS
 
 EP_LEN = 360  # CALVIN's control steps per subtask
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def load_experiment(name: str):
+    """``experiments/NAME.py`` as a module (the folder holds scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 SLOT_Y = 0.0924  # y of CALVIN's slider slots
 
 

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,19 +9,16 @@ import torch as th
 from torch import nn
 
 import envs  # noqa: F401
+from conftest import load_experiment
 from tempo_sb3 import TEMPO, FlowerRL, VLAPolicy
 
 th.set_num_threads(1)
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "critic_alignment.py"
 SMALL_POLICY = dict(latent_dim=8, backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1),
                     expert_kwargs=dict(width=8, layers=1))
 
 
 def load_script():
-    spec = importlib.util.spec_from_file_location("critic_alignment", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("critic_alignment")
 
 
 class DistanceCritic(nn.Module):

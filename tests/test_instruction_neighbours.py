@@ -2,22 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
+from conftest import load_experiment
 from envs.language import EVAL_INSTRUCTIONS, TRAIN_INSTRUCTIONS
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "instruction_neighbours.py"
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("instruction_neighbours", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("instruction_neighbours")
 
 
 def test_a_held_out_instruction_worded_as_another_task_lands_on_it(script, monkeypatch):

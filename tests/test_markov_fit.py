@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
@@ -10,17 +9,13 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401
+from conftest import load_experiment
 from envs.experts import ScriptedExpert
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "markov_fit.py"
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("markov_fit", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("markov_fit")
 
 
 def test_rebuilt_targets_follow_the_env_through_a_reset_and_the_expert(script):

@@ -2,24 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import envs  # noqa: F401
-
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "target_lag.py"
+from conftest import load_experiment
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("target_lag", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("target_lag")
 
 
 def test_the_target_starts_on_the_tcp_and_runs_ahead_while_the_arm_moves(script):
