@@ -74,6 +74,12 @@ class ActionHistory(gym.Wrapper):
         return {**obs, PREVIOUS_ACTIONS: self.history.copy()}
 
 
+def action_history_length(observation_space: spaces.Space) -> int:
+    """How many previous actions an observation space holds (``ActionHistory``; 0 for CALVIN's own)."""
+    inner = getattr(observation_space, "spaces", {})
+    return int(inner[PREVIOUS_ACTIONS].shape[0]) if PREVIOUS_ACTIONS in inner else 0
+
+
 def with_action_chunk(env: gym.Env, action_chunk: int | None, action_history: int = 0) -> gym.Env:
     """The env itself (7-D actions) when ``action_chunk`` is None, else its chunk-level wrapper; with
     ``action_history`` > 0, observations also hold the actions executed last (``ActionHistory``)."""

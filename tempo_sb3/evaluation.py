@@ -25,7 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsed
 from rich.table import Table
 
 from envs.checks import positive_int
-from envs.chunk import PREVIOUS_ACTIONS
+from envs.chunk import action_history_length
 from envs.progress import LoggedProgress
 
 CHAIN_LENGTH = 5
@@ -244,8 +244,8 @@ def model_env_settings(model) -> dict:
     policy = load_model(model)
     space = policy.observation_space
     settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
-    if PREVIOUS_ACTIONS in space.spaces:
-        settings["action_history"] = int(space[PREVIOUS_ACTIONS].shape[0])
+    if action_history_length(space):
+        settings["action_history"] = action_history_length(space)
     if policy.obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
         settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[1]),
                                        gripper_resolution=int(space["rgb_gripper"].shape[1]))

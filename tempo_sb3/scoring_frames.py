@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from envs.checks import non_negative_int, positive_int, require
+from envs.chunk import action_history_length
 
 
 def frame_parser(description: str, model_help: str, default_frames: int) -> argparse.ArgumentParser:
@@ -33,11 +34,13 @@ def scoring_frames(policies: Sequence, directories: Sequence[str], n: int, seed:
     share one observation mode and chunk size (the frames are loaded once for all of them)."""
     from tempo_sb3.sft import DemoDataset
 
-    kinds = {(policy.obs_mode, int(policy.action_space.shape[0])) for policy in policies}
+    kinds = {(policy.obs_mode, int(policy.action_space.shape[0]), action_history_length(policy.observation_space))
+             for policy in policies}
     if len(kinds) > 1:
-        raise ValueError(f"the models mix (observation mode, chunk) {sorted(kinds)}; score one kind at a time")
-    obs_mode, chunk = kinds.pop()
-    dataset = DemoDataset(directories, obs_mode, chunk=chunk)
+        raise ValueError(f"the models mix (observation mode, chunk, action history) {sorted(kinds)}; score one kind "
+                         "at a time (the same --frames and --seed draw the same frames)")
+    obs_mode, chunk, history = kinds.pop()
+    dataset = DemoDataset(directories, obs_mode, chunk=chunk, action_history=history)
     if n > len(dataset):
         raise ValueError(f"--frames {n}: the recordings hold {len(dataset)} usable frames")
     rng = np.random.default_rng(seed)

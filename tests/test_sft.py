@@ -182,10 +182,17 @@ def test_dataset_history_is_the_actions_executed_before_each_frame_across_segmen
     np.testing.assert_array_equal(data.obs["previous_actions"][first], np.zeros((10, 7)))  # before the episode
 
 
-def test_a_policy_with_action_history_trains_and_runs_under_evaluate(recording, tmp_path, evaluate_module):
+def test_a_policy_with_action_history_trains_and_runs_under_evaluate(recording, tmp_path, evaluate_module,
+                                                                    saved_policy):
+    from tempo_sb3.scoring_frames import scoring_frames
+
     summary = train_sft(_config(recording, tmp_path / "run", steps=5, action_history=10), progress=False)
     policy = VLAPolicy.load(summary["policy"])
     assert policy.observation_space["previous_actions"].shape == (10, 7)
+    obs, _ = scoring_frames([policy], [str(recording)], 8, seed=0)
+    assert obs["previous_actions"].shape == (8, 10, 7)
+    with pytest.raises(ValueError, match=r"mix \(observation mode, chunk, action history\)"):
+        scoring_frames([policy, VLAPolicy.load(str(saved_policy))], [str(recording)], 8, seed=0)
     argv = ["--model", summary["policy"], "--n-chains", "1", "--no-progress"]
     assert evaluate_module.main(argv) == 0
     with pytest.raises(ValueError, match="action_history=10 needs the state backbone"):
