@@ -31,7 +31,7 @@ def parse_frame_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Nam
 
 def scoring_frames(policies: Sequence, directories: Sequence[str], n: int, seed: int) -> tuple[dict, np.ndarray]:
     """``n`` usable frames of the recordings (drawn with ``seed``) and their recorded chunks, for VLAPolicies that
-    share one observation mode and chunk size (the frames are loaded once for all of them)."""
+    share one observation mode, chunk size and action history (the frames are loaded once for all of them)."""
     from tempo_sb3.sft import DemoDataset
 
     kinds = {(policy.obs_mode, int(policy.action_space.shape[0]), action_history_length(policy.observation_space))
