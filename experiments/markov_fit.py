@@ -28,6 +28,7 @@ from rich.table import Table
 from torch import nn
 
 from envs.checks import positive_int
+from envs.chunk import actions_before
 from envs.demos import load_shard, read_manifest
 from envs.language import TRAIN_INSTRUCTIONS
 from envs.robot import MAX_REL_ORN, MAX_REL_POS, WORKSPACE_HIGH, WORKSPACE_LOW, wrap_angle
@@ -58,9 +59,7 @@ def frames(directories) -> dict[str, np.ndarray]:
             robot, actions = shard["robot_obs"], shard["rel_actions"]
             positions, eulers = commanded_targets(robot, actions)
             lag = np.concatenate([positions - robot[:, :3], wrap_angle(eulers - robot[:, 3:6])], axis=1)
-            padded = np.concatenate([np.zeros((HISTORY, 7), actions.dtype), actions])
-            history = np.lib.stride_tricks.sliding_window_view(padded[:-1], HISTORY, axis=0)  # (T, 7, HISTORY)
-            history = history.transpose(0, 2, 1).reshape(len(actions), -1)
+            history = actions_before(actions, HISTORY).reshape(len(actions), -1)
             for seg in shard["segments"]:
                 if not seg["success"]:
                     continue

@@ -28,7 +28,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsed
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from envs.checks import positive_int
-from envs.chunk import PREVIOUS_ACTIONS
+from envs.chunk import PREVIOUS_ACTIONS, actions_before
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
 from envs.progress import LoggedProgress
 
@@ -137,10 +137,8 @@ class DemoDataset:
                     if seg["start"] != shard_end:
                         raise ValueError(f"{seg['shard']} of {directory}: a successful segment starts at frame "
                                          f"{seg['start']}, after a gap; its action history is unknown")
-                    lead = np.concatenate([before, actions])
-                    history = np.lib.stride_tricks.sliding_window_view(lead[:-1], action_history, axis=0)
-                    history = history.transpose(0, 2, 1)  # (n, action_history, 7), oldest first
-                    shard_end, before = seg["end"], lead[-action_history:]
+                    history = actions_before(actions, action_history, before)
+                    shard_end, before = seg["end"], np.concatenate([before, actions])[-action_history:]
                 padded = np.concatenate([actions, np.tile(np.r_[np.zeros(6), actions[-1, 6]], (chunk - 1, 1))])
                 perturbed = np.concatenate([seg["perturbed"], np.zeros(chunk - 1, bool)])
                 window = np.lib.stride_tricks.sliding_window_view(np.arange(n + chunk - 1), chunk)[:n]
