@@ -156,6 +156,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--ema", type=float, default=None, help="EMA decay of the exported weights (e.g. 0.999)")
     sft.add_argument("--action-history", type=int, default=0,
                      help="state backbone: the policy also sees the last N actions sent (0: CALVIN's observation)")
+    sft.add_argument("--paraphrases", type=int, default=None,
+                     help="train on the first N training paraphrases of each task (default: all 12; 6 is the set "
+                          "the README's rows before session 10 used)")
     sft.add_argument("--lang-noise", type=float, default=0.0,
                      help="norm of Gaussian noise on the (unit) instruction embedding, so held-out paraphrases land "
                           "among the training ones (0: off)")
@@ -207,6 +210,7 @@ def main(argv=None) -> int:
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
                        lr_schedule=args.lr_schedule, lang_noise=args.lang_noise, action_history=args.action_history,
+                       paraphrases=args.paraphrases,
                        policy_kwargs=args.policy_kwargs, save_every=args.save_freq, seed=args.seed,
                        threads=args.threads)
     try:

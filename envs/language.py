@@ -4,8 +4,10 @@ CALVIN conditions its policies on a natural-language instruction per subtask.
 This module holds
 
 * ``TASK_NAMES``: the 34 CALVIN subtask names, in CALVIN's order;
-* ``TRAIN_INSTRUCTIONS``: 5-8 hand-written paraphrases per task, used while
-  training;
+* ``TRAIN_INSTRUCTIONS``: 12 hand-written paraphrases per task (408 in all;
+  CALVIN has 389), used while training.  The first 6 of each are the set the
+  project trained with until session 10 (``train.py sft --paraphrases 6``
+  trains on those alone);
 * ``EVAL_INSTRUCTIONS``: one held-out paraphrase per task that never appears
   in training, so that evaluation tests generalisation to unseen wording (as
   CALVIN's validation annotations do);
@@ -74,6 +76,12 @@ def _rotate_right(c: str) -> tuple[str, ...]:
         f"spin the {c} block clockwise",
         f"grab the {c} block and rotate it right",
         f"rotate the {c} cube clockwise",
+        f"rotate the {c} block clockwise",
+        f"turn the {c} block towards the right",
+        f"take the {c} block and turn it clockwise",
+        f"grasp the {c} block and twist it to the right",
+        f"rotate the {c} object rightwards",
+        f"make the {c} block turn clockwise",
     )
 
 
@@ -85,6 +93,12 @@ def _rotate_left(c: str) -> tuple[str, ...]:
         f"spin the {c} block anticlockwise",
         f"grab the {c} block and rotate it left",
         f"rotate the {c} cube counter-clockwise",
+        f"rotate the {c} block counterclockwise",
+        f"turn the {c} block towards the left",
+        f"take the {c} block and turn it anticlockwise",
+        f"grasp the {c} block and twist it to the left",
+        f"rotate the {c} object leftwards",
+        f"make the {c} block turn counterclockwise",
     )
 
 
@@ -96,6 +110,12 @@ def _push_right(c: str) -> tuple[str, ...]:
         f"shove the {c} block towards the right",
         f"move the {c} block right by pushing it",
         f"push the {c} cube right along the table",
+        f"push the {c} block rightwards",
+        f"slide the {c} block to the right",
+        f"use the gripper to push the {c} block right",
+        f"move the {c} block to the right without lifting it",
+        f"shift the {c} block a bit to the right",
+        f"sweep the {c} block towards the right",
     )
 
 
@@ -107,6 +127,12 @@ def _push_left(c: str) -> tuple[str, ...]:
         f"shove the {c} block towards the left",
         f"move the {c} block left by pushing it",
         f"push the {c} cube left along the table",
+        f"push the {c} block leftwards",
+        f"slide the {c} block to the left",
+        f"use the gripper to push the {c} block left",
+        f"move the {c} block to the left without lifting it",
+        f"shift the {c} block a bit to the left",
+        f"sweep the {c} block towards the left",
     )
 
 
@@ -118,6 +144,12 @@ def _lift_table(c: str) -> tuple[str, ...]:
         f"take the {c} block off the tabletop",
         f"grab the {c} block lying on the table and lift it",
         f"raise the {c} cube up from the table",
+        f"lift up the {c} block",
+        f"grab the {c} block from the table",
+        f"hold the {c} block up above the table",
+        f"take the {c} block from the table and hold it up",
+        f"lift the {c} cube off the table",
+        f"pick up the {c} object from the table",
     )
 
 
@@ -129,6 +161,12 @@ def _lift_slider(c: str) -> tuple[str, ...]:
         f"grab the {c} block inside the cupboard and lift it",
         f"retrieve the {c} block from the cabinet",
         f"pull the {c} cube up out of the slider cabinet",
+        f"lift the {c} block from the sliding cabinet",
+        f"take the {c} block from inside the cabinet",
+        f"grasp the {c} block in the cupboard",
+        f"pick the {c} block up from the slider",
+        f"get the {c} block out of the cupboard",
+        f"lift up the {c} block that sits in the cabinet",
     )
 
 
@@ -140,6 +178,12 @@ def _lift_drawer(c: str) -> tuple[str, ...]:
         f"grab the {c} block in the drawer and raise it",
         f"retrieve the {c} block from inside the drawer",
         f"pull the {c} cube up out of the drawer",
+        f"lift the {c} block from the drawer",
+        f"take the {c} block from inside the drawer",
+        f"grasp the {c} block lying in the drawer",
+        f"hold up the {c} block from the drawer",
+        f"get the {c} block out of the drawer",
+        f"lift up the {c} block that sits in the drawer",
     )
 
 
@@ -171,6 +215,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "shift the sliding door leftwards",
         "open the sliding door by moving it left",
         "slide the door of the cupboard to the left",
+        "push the sliding door to the left",
+        "move the sliding panel to the left",
+        "slide the slider left",
+        "slide the door to the left",
+        "shift the cupboard door to the left",
+        "move the slider towards the left",
     ),
     "move_slider_right": (
         "move the sliding door to the right",
@@ -179,6 +229,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "shift the sliding door rightwards",
         "move the slider all the way right",
         "slide the door of the cupboard to the right",
+        "push the sliding door to the right",
+        "move the sliding panel to the right",
+        "slide the slider right",
+        "slide the door to the right",
+        "shift the cupboard door to the right",
+        "move the slider towards the right",
     ),
     "open_drawer": (
         "open the drawer",
@@ -187,6 +243,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "slide the drawer out",
         "grab the drawer handle and pull it towards you",
         "open up the drawer under the table",
+        "pull out the drawer",
+        "open the drawer under the table top",
+        "pull the drawer towards the robot",
+        "draw the drawer out",
+        "take hold of the handle and open the drawer",
+        "get the drawer open",
     ),
     "close_drawer": (
         "close the drawer",
@@ -195,6 +257,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "slide the drawer back in",
         "shut the drawer",
         "push the drawer handle away from you",
+        "close the drawer under the table",
+        "push the drawer in",
+        "slide the drawer shut",
+        "push the drawer back",
+        "grab the handle and close the drawer",
+        "get the drawer closed",
     ),
     "place_in_slider": (
         "put the block in the cabinet",
@@ -203,6 +271,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "store the block behind the sliding door",
         "put the object you are holding into the cabinet",
         "drop the block off in the slider cabinet",
+        "put the block into the sliding cabinet",
+        "place the block in the cupboard",
+        "put the block you are holding in the cabinet",
+        "move the block into the cabinet and let go",
+        "leave the block inside the slider",
+        "set the grasped block in the cabinet",
     ),
     "place_in_drawer": (
         "put the block in the drawer",
@@ -211,6 +285,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "store the block in the drawer",
         "put the object you are holding into the drawer",
         "drop the block into the drawer",
+        "put the block into the open drawer",
+        "place the block in the drawer",
+        "put the block you are holding in the drawer",
+        "move the block over the drawer and let go",
+        "leave the block inside the drawer",
+        "set the grasped block in the drawer",
     ),
     "stack_block": (
         "stack the block on top of another block",
@@ -219,6 +299,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "build a tower of two blocks",
         "stack the blocks",
         "set the block down on top of the other one",
+        "put the block on top of the other block",
+        "stack the held block onto another one",
+        "place the block on the other block",
+        "make a stack of two blocks",
+        "set the block you are holding on top of a block",
+        "pile the block on the other one",
     ),
     "unstack_block": (
         "unstack the blocks",
@@ -227,6 +313,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "lift the upper block off the tower",
         "break up the block stack",
         "pick the top block off the other block",
+        "take the block off the other block",
+        "remove the top block",
+        "lift the block off the block below it",
+        "take apart the stack of blocks",
+        "unstack the top block",
+        "grab the upper block and take it off the stack",
     ),
     "turn_on_lightbulb": (
         "turn on the light bulb",
@@ -235,6 +327,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "flip the switch upwards",
         "light up the yellow bulb",
         "move the light switch up",
+        "switch on the light bulb",
+        "turn the yellow light on",
+        "push the light switch up",
+        "move the switch up to light the bulb",
+        "turn on the lamp",
+        "make the yellow bulb light up",
     ),
     "turn_off_lightbulb": (
         "turn off the light bulb",
@@ -243,6 +341,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "flip the switch downwards",
         "make the yellow bulb go dark",
         "move the light switch down",
+        "switch off the light bulb",
+        "turn the yellow light off",
+        "push the light switch down",
+        "move the switch down to turn off the bulb",
+        "turn off the lamp",
+        "make the yellow bulb go out",
     ),
     "turn_on_led": (
         "turn on the green led",
@@ -251,6 +355,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "switch the led on",
         "make the green lamp glow by pressing the button",
         "light up the green led",
+        "switch on the green light",
+        "press the button to turn on the led",
+        "push the button to light the green lamp",
+        "turn the led on",
+        "press the button so the green light comes on",
+        "make the led glow green",
     ),
     "turn_off_led": (
         "turn off the green led",
@@ -259,6 +369,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "switch the led off",
         "press the button again to turn the green lamp off",
         "make the green led stop glowing",
+        "switch off the green light",
+        "press the button to turn off the led",
+        "push the button to turn the green lamp off",
+        "turn the led off",
+        "press the button so the green light goes out",
+        "make the led go dark",
     ),
     "push_into_drawer": (
         "push the block into the drawer",
@@ -267,6 +383,12 @@ _FIXED_TRAIN: dict[str, tuple[str, ...]] = {
         "sweep the block into the drawer",
         "push the cube off the tabletop so it falls in the drawer",
         "nudge the block until it drops into the drawer",
+        "push the block into the open drawer",
+        "slide the block into the drawer",
+        "push the block off the table and into the drawer",
+        "shove the block into the drawer below",
+        "knock the block into the drawer",
+        "push the cube into the drawer",
     ),
 }
 

@@ -55,6 +55,7 @@ class SFTConfig:
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
     lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
     action_history: int = 0  # > 0: the policy also sees the last N actions sent (envs.chunk.ActionHistory); state only
+    paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -77,6 +78,9 @@ class SFTConfig:
         if self.action_history and self.backbone != "state":
             raise ValueError(f"action_history={self.action_history} needs the state backbone (the rgb backbone does "
                              f"not read previous actions), got backbone {self.backbone!r}")
+        if self.paraphrases is not None and (isinstance(self.paraphrases, bool) or not isinstance(self.paraphrases, int)
+                                             or self.paraphrases < 1):
+            raise ValueError(f"paraphrases must be a positive int or None (all), got {self.paraphrases!r}")
         if not 0 <= self.lang_noise <= 1:
             raise ValueError(f"lang_noise must be in [0, 1] (the embedding has norm 1), got {self.lang_noise!r}")
         if self.ema is not None and not 0 < self.ema < 1:
@@ -86,12 +90,13 @@ class SFTConfig:
 
 
 # --- the dataset -----------------------------------------------------------------------------------------------
-def training_instructions(task: str) -> tuple[str, ...]:
-    """The instructions a task is trained with: CALVIN's training paraphrases, or a real-robot task's one."""
+def training_instructions(task: str, paraphrases: int | None = None) -> tuple[str, ...]:
+    """The instructions a task is trained with: the first ``paraphrases`` (None: all) of CALVIN's training
+    paraphrases, or a real-robot task's one."""
     from envs.realworld import INSTRUCTIONS
 
     if task in TRAIN_INSTRUCTIONS:
-        return tuple(TRAIN_INSTRUCTIONS[task])
+        return tuple(TRAIN_INSTRUCTIONS[task][:paraphrases])
     if task in INSTRUCTIONS:
         return (INSTRUCTIONS[task],)
     raise ValueError(f"recorded task {task!r} is neither a CALVIN task nor a real-robot task")
@@ -116,7 +121,8 @@ def recording_env_id(directories: Sequence[str | Path]) -> str:
 class DemoDataset:
     """All usable frames of one or more recordings, in memory, with their target chunks."""
 
-    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0):
+    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
+                 paraphrases: int | None = None):
         from envs.demos import iter_segments
 
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
@@ -163,7 +169,7 @@ class DemoDataset:
         self.scenes = np.array(scenes)
         # every training instruction of every recorded task, embedded once: (n_tasks, n_paraphrases, 384); a task
         # with fewer paraphrases than the most repeats its own cyclically, so each is drawn about equally often
-        sentences = [training_instructions(t) for t in self.task_names]
+        sentences = [training_instructions(t, paraphrases) for t in self.task_names]
         width = max(map(len, sentences))
         self.paraphrases = np.stack([np.stack([embed_instruction(group[i % len(group)]) for i in range(width)])
                                      for group in sentences]).astype(np.float32)
@@ -287,7 +293,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     th.manual_seed(config.seed)
 
     env_id = recording_env_id(config.demos)
-    dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history)
+    dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history, config.paraphrases)
     observation_space, action_space = env_spaces(
         env_id, config.backbone, config.chunk,
         *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64),

@@ -122,7 +122,7 @@ def test_every_task_has_train_and_eval_instructions():
     for task in L.TASK_NAMES:
         train = L.TRAIN_INSTRUCTIONS[task]
         assert isinstance(train, tuple)
-        assert 5 <= len(train) <= 8, task
+        assert 10 <= len(train) <= 14, task
         assert all(isinstance(s, str) and s.strip() for s in train), task
         assert len({_norm(s) for s in train}) == len(train), f"duplicate paraphrase in {task}"
         ev = L.EVAL_INSTRUCTIONS[task]

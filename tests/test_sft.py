@@ -82,6 +82,8 @@ def test_sft_refuses_bad_settings(recording, tmp_path):
         train_sft(_config(recording, tmp_path / "other", lr_schedule="linear"), progress=False)
     with pytest.raises(ValueError, match="lang_noise must be in .*got 1.5"):
         train_sft(_config(recording, tmp_path / "other", lang_noise=1.5), progress=False)
+    with pytest.raises(ValueError, match="paraphrases must be a positive int or None .*got 0"):
+        train_sft(_config(recording, tmp_path / "other", paraphrases=0), progress=False)
 
 
 def test_lang_noise_moves_only_the_instruction_by_about_its_norm(recording):
@@ -93,6 +95,19 @@ def test_lang_noise_moves_only_the_instruction_by_about_its_norm(recording):
     assert abs(shift.mean() - 0.3) < 0.02 and shift.std() > 0
     np.testing.assert_array_equal(noisy_actions, clean_actions)
     np.testing.assert_array_equal(noisy_obs["robot_obs"], clean_obs["robot_obs"])
+
+
+def test_paraphrases_limits_each_task_to_its_first_n_instructions(recording):
+    from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
+
+    every, first_two = DemoDataset([recording], "state"), DemoDataset([recording], "state", paraphrases=2)
+    rng = np.random.default_rng(0)
+    for data, n in ((every, 12), (first_two, 2)):
+        assert data.paraphrases.shape[1] == n
+        drawn = data.batch(np.zeros(400, int), rng)[0]["lang"]  # frame 0's task, 400 draws
+        allowed = np.stack([embed_instruction(s) for s in TRAIN_INSTRUCTIONS[data.task_names[data.tasks[0]]][:n]])
+        matches = np.isclose(drawn @ allowed.T, 1, atol=1e-5)
+        assert matches.any(axis=1).all() and matches.any(axis=0).all()  # only those, and each of them
 
 
 def test_cosine_schedule_warms_up_then_decays_to_its_floor():
