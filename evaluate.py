@@ -43,10 +43,10 @@ DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1, "model": 10}  # the expert ac
 class ExpertPolicy:
     """``ScriptedExpert`` under the protocol: a subtask without a skill raises ``SubtaskUnsupported``."""
 
-    def __init__(self, env):
+    def __init__(self, env, reference: str = "target"):
         from envs.experts import SKILLS, ScriptedExpert
 
-        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env)
+        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env, reference=reference)
 
     def reset(self) -> None:
         try:
@@ -66,14 +66,15 @@ def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: d
                     instructions=instructions, action_history=action_history, **(resolutions or {}))
 
 
-def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True):
+def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
+                expert_reference: str = "target"):
     """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.evaluation.load_model``)."""
     if name == "model":
         from tempo_sb3.evaluation import ModelPolicy
 
         return ModelPolicy(model, env, seed=seed, deterministic=deterministic)
     if name == "expert":
-        return ExpertPolicy(env)
+        return ExpertPolicy(env, expert_reference)
     return RandomPolicy(env.action_space, seed=seed, per_chain=True)
 
 
@@ -83,6 +84,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="which policy to run (default: model when --model is given, else random)")
     parser.add_argument("--model", type=Path, default=None, help="a saved VLAPolicy (policy.pt from train.py)")
     parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
+    parser.add_argument("--expert-reference", choices=("target", "tcp"), default="target",
+                        help="expert: compute actions from the commanded target pose or from the TCP in robot_obs")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
                         help="a real-robot replica instead of CALVIN: success over --trials episodes")
@@ -126,6 +129,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--instructions is for CALVIN's chains; the real-robot replicas have one instruction each")
     if args.env is not None and args.policy == "expert":
         parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
+    if args.expert_reference != "target" and args.policy != "expert":
+        parser.error(f"--expert-reference {args.expert_reference} is for --policy expert")
     if args.obs_mode is None:
         args.obs_mode = DEFAULT_OBS_MODE[args.policy]
     if args.action_chunk is None:
@@ -174,12 +179,13 @@ def main(argv=None) -> int:
                           args.instructions, getattr(args, "action_history", 0)),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
-                          model=args.loaded_model),
+                          model=args.loaded_model, expert_reference=args.expert_reference),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)
     summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
-                   obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions)
+                   obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions,
+                   **({"expert_reference": args.expert_reference} if args.policy == "expert" else {}))
     console = Console()
     print_summary(summary, console)
     if args.instructions == "train":

@@ -548,17 +548,23 @@ def _progress(disable: bool):
 def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, seed: int = 0,
            static_resolution: int = 64, gripper_resolution: int = 64, subtasks_per_episode: int = 8,
            noise: float = 0.3, tasks: Sequence[str] | str | None = None, demos: int | None = None,
-           progress: bool = True) -> dict:
+           progress: bool = True, expert_reference: str = "target") -> dict:
     """Record (or resume) a play recording (``episodes``) or per-task demonstrations (``tasks``, ``demos``) in
-    ``out``; returns the manifest. See the module docstring."""
+    ``out``; returns the manifest. See the module docstring. ``expert_reference``: what the expert computes its
+    actions from (``envs.experts.motion``): the commanded target, or the TCP in view ("tcp")."""
     from envs.experts import SKILLS, ScriptedExpert
+    from envs.experts.motion import REFERENCES
 
+    if expert_reference not in REFERENCES:
+        raise ValueError(f"expert_reference must be one of {list(REFERENCES)}, got {expert_reference!r}")
     skills = frozenset(SKILLS)
     scenes, tasks = validate(scenes, episodes, seed, static_resolution, gripper_resolution, subtasks_per_episode,
                              noise, tasks, demos, skills)
     out = check_out_dir(out)
     config = _config(scenes, seed, static_resolution, gripper_resolution, subtasks_per_episode, noise, tasks, demos,
                      skills)
+    if expert_reference != "target":  # only then: recordings made before the option resume as they are
+        config["expert_reference"] = expert_reference
     total = episodes if tasks is None else len(tasks) * demos
     resolutions = (static_resolution, gripper_resolution)
     envs_by_scene: dict = {}
@@ -571,7 +577,7 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
             scene = scenes[demo % len(scenes)]
         if scene not in envs_by_scene:
             env = _make_env(scene, *resolutions)
-            envs_by_scene[scene] = (env, ScriptedExpert(env), TrainStarts(env))
+            envs_by_scene[scene] = (env, ScriptedExpert(env, reference=expert_reference), TrainStarts(env))
         env, expert, starts = envs_by_scene[scene]
         if tasks is None:
             return scene, record_play_episode(env, expert, starts, scene, i, seed, subtasks_per_episode, noise, skills,
@@ -649,6 +655,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--gripper-resolution", type=int, default=64, help="gripper camera size (CALVIN: 84)")
     parser.add_argument("--subtasks-per-episode", type=int, default=8, help="play mode: subtasks chained per episode")
     parser.add_argument("--noise", type=float, default=0.3, help="probability that a segment is perturbed")
+    parser.add_argument("--expert-reference", choices=("target", "tcp"), default="target",
+                        help="what the expert computes its actions from: the commanded target pose (CALVIN's "
+                             "use_target_pose, hidden from robot_obs) or the TCP in robot_obs")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.task is None and args.episodes is None:
@@ -671,7 +680,7 @@ def main(argv=None) -> int:
     try:
         manifest = record(args.out, args.scenes, args.episodes, args.seed, args.static_resolution,
                           args.gripper_resolution, args.subtasks_per_episode, args.noise, args.task, args.demos,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, expert_reference=args.expert_reference)
     except (ValueError, RuntimeError) as error:  # e.g. a folder holding another config; a task never succeeding
         print(f"error: {error}", file=sys.stderr)
         return 1

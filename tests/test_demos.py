@@ -104,6 +104,19 @@ def test_interrupted_recording_resumes_to_the_same_data(tmp_path):
         demos.record(resumed, ["D"], episodes=2, seed=1, noise=0.1, **SMALL)
 
 
+def test_tcp_reference_recording_is_its_own_config(tmp_path):
+    target = demos.record(tmp_path / "target", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)
+    tcp = demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, expert_reference="tcp", **SMALL)
+    assert "expert_reference" not in target["config"]  # recordings made before the option resume unchanged
+    assert tcp["config"]["expert_reference"] == "tcp" and tcp["totals"]["successful_segments"] > 0
+    first = [next(demos.iter_segments(tmp_path / name))["rel_actions"] for name in ("target", "tcp")]
+    assert not np.array_equal(*[a[:20] for a in first])  # same episode, other actions
+    with pytest.raises(ValueError, match="another config.*expert_reference"):
+        demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)
+    with pytest.raises(ValueError, match="expert_reference must be one of .*got 'joints'"):
+        demos.record(tmp_path / "other", ["D"], episodes=1, expert_reference="joints", **SMALL)
+
+
 def test_task_mode_records_successful_demos(tmp_path):
     task = "open_drawer" if "open_drawer" in SKILLS else sorted(SKILLS)[0]
     manifest = demos.record(tmp_path, ["A", "C"], tasks=[task], demos=2, seed=0, noise=0.0, **SMALL)
@@ -217,7 +230,9 @@ def test_evaluate_arguments(evaluate_module, capsys):
     args = evaluate_module.parse_args(["--policy", "random"])
     assert (args.obs_mode, args.action_chunk) == ("rgb", 10)
     assert evaluate_module.parse_args(["--policy", "expert", "--obs-mode", "rgb"]).obs_mode == "rgb"
+    assert evaluate_module.parse_args(["--policy", "expert", "--expert-reference", "tcp"]).expert_reference == "tcp"
     for argv, message in ((["--policy", "expert", "--action-chunk", "10"], "the expert acts on the 7-D env"),
+                          (["--policy", "random", "--expert-reference", "tcp"], "is for --policy expert"),
                           (["--workers", "0"], "--workers must be a positive int")):
         with pytest.raises(SystemExit):
             evaluate_module.parse_args(argv)

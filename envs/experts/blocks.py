@@ -34,8 +34,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from envs.experts import landmarks
-from envs.experts.motion import (CLOSE, J7_LIMIT, OPEN, Actions, down_euler, gripper_width, hold, predicted_j7,
-                                 safe_yaw, servo_action, tcp_position, track, turn_cost)
+from envs.experts.motion import (CLOSE, J7_LIMIT, OPEN, Actions, commanded_pose, down_euler, gripper_width, hold,
+                                 predicted_j7, safe_yaw, servo_action, tcp_position, track, turn_cost)
 from envs.robot import BASE_POSITION, MAX_REL_POS, wrap_angle
 from envs.scene import CABINET_Y, DRAWER_SIZE, SLIDE_HANDLE_SIZE, TABLE_TOP
 
@@ -539,9 +539,9 @@ def push_leg(env, color: str, start, end, let_go: Callable[[], bool] | None = No
             forward = min(forward, max(0.002, 0.35 * (length - progress)))
         off_line = float((b.center - start) @ normal)
         lateral = float(np.clip(-0.5 * side, -0.006, 0.006) + np.clip(-0.3 * off_line, -0.2 * forward, 0.2 * forward))
-        goal = env.robot.target_pos + np.append(forward * d + lateral * normal, 0.6 * (PUSH_Z - tcp[2]))
+        goal = commanded_pose(env)[0] + np.append(forward * d + lateral * normal, 0.6 * (PUSH_Z - tcp[2]))
         if np.linalg.norm(goal[:2] - tcp[:2]) > 0.06:  # the target ran away (blocked): do not wind it up further
-            goal[:2] = env.robot.target_pos[:2]
+            goal[:2] = commanded_pose(env)[0][:2]
         yield servo_action(env, goal, euler, CLOSE)
     # back off along the leg and up, fast, so that a sliding block leaves the fingers
     away = tcp_position(env) + np.append(-0.03 * d, 0.03)

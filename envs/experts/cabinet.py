@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from envs.experts import articulated, landmarks
-from envs.experts.motion import CLOSE, OPEN, carry_block, hold_pose, servo_action, track
+from envs.experts.motion import CLOSE, OPEN, carry_block, commanded_pose, hold_pose, servo_action, track
 from envs.robot import wrap_angle
 from envs.scene import CABINET_Y, PLANK_TOP, SLIDE_HANDLE_SIZE, TABLE_TOP, slide_handle_center
 
@@ -323,7 +323,7 @@ def move_block_to(env, color: str, goal, euler, gripper: float = CLOSE, max_step
 def lower_block_until(env, color: str, lowest_z: float, step: float = 0.003, max_steps: int = 30):
     """Guarded descent: lower the held block until its lowest corner is at ``lowest_z`` (the arm's sag under the
     block's weight makes a computed TCP height unreliable by ~1 cm)."""
-    position, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+    position, euler = commanded_pose(env)
     for _ in range(max_steps):
         if block_lowest_z(env, color) <= lowest_z:
             return
@@ -349,7 +349,7 @@ def lift_block_slider(env, color: str):
             yield from hold_pose(env, 6, OPEN)
             continue
         # Out of the compartment low (the oracle needs > 3 cm, so it fires only once the block is outside).
-        start, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+        start, euler = commanded_pose(env)
         yield from track(env, start + [0.0, 0.0, LIFT_IN_CABINET], euler, CLOSE, tolerance=0.005, speed=0.5,
                          patience=PATIENCE)
         yield from track(env, [start[0], OUT_Y, start[2] + LIFT_IN_CABINET], euler, CLOSE, tolerance=0.005,
@@ -394,13 +394,13 @@ def place_in_slider(env):
     # 1. the block in front of the open compartment, high enough to pass over anything on the table; tilt there
     #    (a block held from above turns with the hand).
     pos, _ = landmarks.block_pose(env, color)
-    z, carry = max(pos[2], STAGE_Z), env.robot.target_orn.copy()
+    z, carry = max(pos[2], STAGE_Z), commanded_pose(env)[1]
     if abs(pos[0] - x) > 0.03 or pos[2] < TABLE_TOP + 0.02:
         # back (and up: e.g. out of the drawer, clear of the table's edge), then sideways in front of the door
         yield from move_block_to(env, color, [pos[0], min(pos[1], TRAVEL_Y), z], carry, tolerance=0.01)
         yield from move_block_to(env, color, [x, TRAVEL_Y, z], carry, tolerance=0.01)
     yield from move_block_to(env, color, [x, STAGE_Y, z], carry, tolerance=0.01)
-    yield from track(env, env.robot.target_pos, euler, CLOSE, tolerance=0.01, max_steps=40, patience=PATIENCE)
+    yield from track(env, commanded_pose(env)[0], euler, CLOSE, tolerance=0.01, max_steps=40, patience=PATIENCE)
     # 2. to the compartment's mouth, low; straight in over the floor, with the whole hand kept in front of the
     #    compartment (the block, ahead of the TCP, is then well inside); a guarded descent to just above the floor;
     #    let go.
@@ -411,7 +411,7 @@ def place_in_slider(env):
     yield from lower_block_until(env, color, PLANK_TOP + PLACE_CLEARANCE)
     yield from hold_pose(env, OPEN_STEPS, OPEN)
     # 3. back out along the approach axis, then out of the cabinet (the oracle has usually fired by now)
-    yield from track(env, env.robot.target_pos - 0.06 * approach_axis(euler[2], tilt), euler, OPEN, tolerance=0.01,
+    yield from track(env, commanded_pose(env)[0] - 0.06 * approach_axis(euler[2], tilt), euler, OPEN, tolerance=0.01,
                      patience=PATIENCE)
     yield from track(env, [x, VIA_Y, VIA_Z], euler, OPEN, tolerance=0.02, patience=PATIENCE)
 

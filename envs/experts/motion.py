@@ -5,6 +5,16 @@ goal is reached. Everything goes through the env's own relative-action interface
 most 0.02 m and 0.05 rad a step): no teleporting, no state writes. Because each step re-reads the state, a
 perturbed expert corrects itself, which is what the demonstration recorder's noise injection relies on.
 
+**The reference an action is computed from.** CALVIN's relative actions accumulate on a commanded target pose
+(``use_target_pose``) that the arm follows a step or more behind, and that ``robot_obs`` does not hold. By default
+(``reference="target"``) the primitives compute each action from that target: the recorded actions then depend on
+something the policy cannot see. With ``reference="tcp"`` (``ScriptedExpert(env, reference="tcp")``) they compute
+from the measured TCP pose instead, the pose in ``robot_obs``, as CALVIN's own ``rel_actions`` are labelled
+(target − TCP): a servo toward a goal is then a function of the observation, and since the target integrates
+the actions, it still settles the TCP exactly on the goal (asking for ``TCP_GAIN`` of the error each step, so as
+not to overshoot it). One guard reads the target: no action lets it lead the
+TCP by more than ``MAX_LEAD`` (a goal the arm cannot reach would otherwise wind the target up without bound).
+
 The one closed-loop move is ``track``: it servos the commanded target toward a goal (fixed, or re-read every step)
 and ends on the *real* TCP, never on the commanded target (with noise injected into the actions the target never
 sits exactly on the goal, and near the edge of the reach, or with a 1 kg block in the fingers, the IK leaves the
@@ -14,6 +24,8 @@ goal it cannot reach, so those are explicit parameters (``max_bias``, ``patience
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from typing import Callable, Iterator
 
 import numpy as np
@@ -34,7 +46,41 @@ SETTLED_POS, SETTLED_ORN, STILL = 2e-3, 0.02, 1e-3  # m, rad, m a step
 BIAS_GAIN = 0.8  # fraction of the settled error added to the integral term each settled step
 MIN_GAIN = 5e-4  # m: what counts as getting closer, for ``patience``
 
+REFERENCES = ("target", "tcp")
+MAX_LEAD, MAX_LEAD_ORN = 0.03, 0.15  # m, rad: how far the "tcp" reference lets the commanded target lead the TCP
+# "tcp" reference: the fraction of the TCP's remaining error one step of a move to a goal (``track``, ``hold_pose``)
+# asks for, before the speed limit. The target integrates the actions and leads the TCP by about a step of motion,
+# so asking for all of it overshoots by up to a centimetre; a quarter arrives as fast as the "target" reference and
+# within 2 mm (measured on free reaches). Steps that move the target by a set amount (pushes, slides) take it whole.
+TCP_GAIN = 0.25
+
 Actions = Iterator[np.ndarray]
+_reference = contextvars.ContextVar("reference", default="target")
+
+
+@contextlib.contextmanager
+def reference_frame(reference: str):
+    """Run the primitives (e.g. one ``next()`` of a skill) with actions computed from ``reference``."""
+    if reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {list(REFERENCES)}, got {reference!r}")
+    token = _reference.set(reference)
+    try:
+        yield
+    finally:
+        _reference.reset(token)
+
+
+def reference_gain(reference: str | None = None) -> float:
+    return TCP_GAIN if (reference or _reference.get()) == "tcp" else 1.0
+
+
+def commanded_pose(env, reference: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The pose the primitives plan from (copies): the commanded target, or under the "tcp" reference the TCP.
+    ``reference`` overrides the current one."""
+    if (reference or _reference.get()) == "tcp":
+        position, euler = env.robot.tcp_pose()
+        return np.array(position, float), np.array(euler, float)
+    return env.robot.target_pos.copy(), env.robot.target_orn.copy()
 
 
 # --- reading the robot -----------------------------------------------------------------------------------------
@@ -49,26 +95,50 @@ def gripper_width(env) -> float:
 
 
 # --- single actions ----------------------------------------------------------------------------------------------
-def servo_action(env, position, euler, gripper: float, speed: float = 1.0) -> np.ndarray:
+def servo_action(env, position, euler, gripper: float, speed: float = 1.0, reference: str | None = None,
+                 gain: float = 1.0) -> np.ndarray:
     """The relative action that moves the target pose toward (position, euler) as fast as allowed (the translation
-    scaled by ``speed``)."""
-    robot = env.robot
-    delta_pos = (np.asarray(position) - robot.target_pos) / MAX_REL_POS
-    delta_orn = wrap_angle(np.asarray(euler) - robot.target_orn) / MAX_REL_ORN
+    scaled by ``speed``), asking for ``gain`` of the remaining error; ``reference`` overrides the current one."""
+    start, start_euler = commanded_pose(env, reference)
+    delta_pos = gain * (np.asarray(position) - start) / MAX_REL_POS
+    delta_orn = gain * wrap_angle(np.asarray(euler) - start_euler) / MAX_REL_ORN
     # Scale the translation as a vector so that the path stays straight.
     scale = max(1.0, float(np.max(np.abs(delta_pos))))
-    action = np.concatenate([speed * delta_pos / scale, np.clip(delta_orn, -1, 1), [gripper]])
-    return action.astype(np.float32)
+    return limit_lead(env, np.concatenate([speed * delta_pos / scale, np.clip(delta_orn, -1, 1), [gripper]]))
 
 
-def synced_action(env, position, euler, gripper: float, speed: float = 1.0) -> np.ndarray:
+def synced_action(env, position, euler, gripper: float, speed: float = 1.0, gain: float = 1.0) -> np.ndarray:
     """Relative action toward (position, euler) with translation and rotation advancing by the same fraction (the
     hand swings round while it travels; ``servo_action`` turns each axis at its own pace and may finish a large
     turn on the spot)."""
-    dpos = (np.asarray(position) - env.robot.target_pos) / MAX_REL_POS
-    dorn = wrap_angle(np.asarray(euler) - env.robot.target_orn) / MAX_REL_ORN
+    start, start_euler = commanded_pose(env)
+    dpos = gain * (np.asarray(position) - start) / MAX_REL_POS
+    dorn = gain * wrap_angle(np.asarray(euler) - start_euler) / MAX_REL_ORN
     n = max(1.0, float(np.max(np.abs(dpos))) / speed, float(np.max(np.abs(dorn))))
-    return np.concatenate([dpos / n, dorn / n, [gripper]]).astype(np.float32)
+    return limit_lead(env, np.concatenate([dpos / n, dorn / n, [gripper]]))
+
+
+def still_action(gripper: float) -> np.ndarray:
+    """No motion: the commanded target stays where it is (the arm comes to rest on it)."""
+    return np.array([0, 0, 0, 0, 0, 0, gripper], np.float32)
+
+
+def limit_lead(env, action: np.ndarray) -> np.ndarray:
+    """Under the "tcp" reference, shorten the motion so that the commanded target ends at most ``MAX_LEAD`` (and
+    ``MAX_LEAD_ORN`` per angle) from the TCP, or no farther than it already was (then it may only close in)."""
+    action = np.asarray(action, np.float64)
+    if _reference.get() == "tcp":
+        robot = env.robot
+        tcp, tcp_euler = robot.tcp_pose()
+        lead = robot.target_pos - tcp
+        radius = max(MAX_LEAD, float(np.linalg.norm(lead)))
+        new_lead = lead + action[:3] * MAX_REL_POS
+        if np.linalg.norm(new_lead) > radius:
+            action[:3] = (new_lead * radius / np.linalg.norm(new_lead) - lead) / MAX_REL_POS
+        lead_orn = wrap_angle(robot.target_orn - tcp_euler)
+        bound = np.maximum(MAX_LEAD_ORN, np.abs(lead_orn))
+        action[3:6] = (np.clip(lead_orn + action[3:6] * MAX_REL_ORN, -bound, bound) - lead_orn) / MAX_REL_ORN
+    return action.astype(np.float32)
 
 
 # --- closed-loop moves -------------------------------------------------------------------------------------------
@@ -78,6 +148,7 @@ class ScriptRunner:
 
     _script: Iterator[np.ndarray] | None = None
     _gripper: float = 1.0
+    reference: str = "target"  # what the primitives compute actions from (see the module's docstring)
 
     def reset(self) -> None:
         raise NotImplementedError
@@ -89,10 +160,10 @@ class ScriptRunner:
         if self._stale():
             self.reset()
         try:
-            action = next(self._script)
+            with reference_frame(self.reference):
+                action = next(self._script)
         except StopIteration:
-            robot = self.env.robot
-            return servo_action(self.env, robot.target_pos, robot.target_orn, self._gripper)
+            return still_action(self._gripper)
         self._gripper = float(action[6])
         return action
 
@@ -114,8 +185,11 @@ class Progress:
 
 def target_settled(env, position, euler, last_tcp) -> bool:
     """The commanded target is at (position, euler) and the real TCP no longer moves (it is there, or as close as
-    the IK, a load or an obstacle lets it get)."""
+    the IK, a load or an obstacle lets it get). Under the "tcp" reference the target goes wherever the TCP needs it
+    (it integrates the error), so only the TCP's rest counts."""
     robot = env.robot
+    if _reference.get() == "tcp":
+        return bool(np.linalg.norm(tcp_position(env) - last_tcp) < STILL)
     return bool(np.linalg.norm(np.asarray(position) - robot.target_pos) < SETTLED_POS
                 and np.all(np.abs(wrap_angle(np.asarray(euler) - robot.target_orn)) < SETTLED_ORN)
                 and np.linalg.norm(tcp_position(env) - last_tcp) < STILL)
@@ -139,7 +213,12 @@ def track(env, goal, euler=None, gripper: float = OPEN, *, tolerance: float = 0.
       the env clips it anyway), so that an outside goal is reached where the box lets it be.
     """
     target = goal if callable(goal) else (lambda fixed=np.asarray(goal, dtype=float): fixed)
-    euler = env.robot.target_orn.copy() if euler is None else np.asarray(euler, dtype=float)
+    euler = commanded_pose(env)[1] if euler is None else np.asarray(euler, dtype=float)
+    if _reference.get() == "tcp":
+        max_bias = 0.0  # the target integrates the error by itself
+        # Under "target" the commanded target sits on the goal when the move ends, and the arm carries on to it;
+        # under "tcp" nothing does, so the move ends closer.
+        tolerance, orn_tolerance = tolerance / 2, orn_tolerance / 2
     bias = np.zeros(3)
     progress = Progress(patience) if patience else None
     last_tcp = tcp_position(env)
@@ -160,7 +239,7 @@ def track(env, goal, euler=None, gripper: float = OPEN, *, tolerance: float = 0.
                 bias = np.clip(bias + BIAS_GAIN * error, -max_bias, max_bias)
                 command = np.clip(position + bias, WORKSPACE_LOW, WORKSPACE_HIGH)
         last_tcp = tcp
-        yield (synced_action if synced else servo_action)(env, command, euler, gripper, speed)
+        yield (synced_action if synced else servo_action)(env, command, euler, gripper, speed, gain=reference_gain())
 
 
 def carry_block(env, color: str, block_goal, euler=None, gripper: float = CLOSE, **kwargs) -> Actions:
@@ -181,16 +260,17 @@ def hold(env, steps: int, gripper: float, until: Callable[[], bool] | None = Non
     for _ in range(steps):
         if until is not None and until():
             return
-        yield servo_action(env, env.robot.target_pos, env.robot.target_orn, gripper)
+        yield still_action(gripper)
 
 
 def hold_pose(env, steps: int, gripper: float, position=None, euler=None) -> Actions:
     """Hold a fixed pose (by default the commanded one at the start) while the fingers move: unlike ``hold``, it
     pulls the target back when injected noise pushes it away, instead of keeping the perturbed target."""
-    position = env.robot.target_pos.copy() if position is None else np.asarray(position, float)
-    euler = env.robot.target_orn.copy() if euler is None else np.asarray(euler, float)
+    start, start_euler = commanded_pose(env)
+    position = start if position is None else np.asarray(position, float)
+    euler = start_euler if euler is None else np.asarray(euler, float)
     for _ in range(steps):
-        yield servo_action(env, position, euler, gripper)
+        yield servo_action(env, position, euler, gripper, gain=reference_gain())
 
 
 def close_gripper(env, steps: int = 12) -> Actions:
@@ -219,7 +299,10 @@ def rise_clear(env, height: float = SAFE_HEIGHT) -> Actions:
         yield from track(env, out, None, OPEN, tolerance=0.02, max_steps=40, patience=3)
     tcp = tcp_position(env)
     if tcp[2] < height:
-        up = np.array([tcp[0], tcp[1], height + 0.01])  # ends within 1 cm of it: at ``height`` at least
+        # It ends within 1 cm of ``up``: at ``height`` at least. Under "target" the arm then carries on to it (the
+        # target is there); under "tcp" it stays, and a hand beside a stack of two would still catch the top block
+        # when a skill closes the fingers, so it aims 1 cm higher.
+        up = np.array([tcp[0], tcp[1], height + (0.01 if _reference.get() == "target" else 0.02)])
         yield from track(env, up, None, OPEN, tolerance=0.01, max_steps=40, max_bias=0.02, patience=3)
     yield from unwind_wrist(env, OPEN)
 
@@ -234,10 +317,10 @@ def unwind_wrist(env, gripper: float) -> Actions:
     """
     if abs(predicted_j7(env, HOME_YAW, tcp_position(env)[:2])) <= J7_LIMIT:
         return
-    short = float(wrap_angle(HOME_YAW - env.robot.target_orn[2]))
-    euler = env.robot.target_orn.copy()
+    position, euler = commanded_pose(env)
+    short = float(wrap_angle(HOME_YAW - euler[2]))
     euler[2] = wrap_angle(euler[2] + (short - np.sign(short) * 2 * np.pi) / 2)
-    yield from track(env, env.robot.target_pos.copy(), euler, gripper, tolerance=0.02, orn_tolerance=0.1,
+    yield from track(env, position, euler, gripper, tolerance=0.02, orn_tolerance=0.1,
                      max_steps=45, patience=3)
 
 
@@ -281,7 +364,7 @@ def grasp_yaw(block_yaw: float) -> float:
 
 def turn_cost(env, yaw: float) -> float:
     """How far the commanded TCP yaw has to turn to ``yaw`` (the short way round)."""
-    return abs(float(wrap_angle(yaw - env.robot.target_orn[2])))
+    return abs(float(wrap_angle(yaw - commanded_pose(env)[1][2])))
 
 
 def safe_yaw(env, options, xy) -> float:

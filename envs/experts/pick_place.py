@@ -22,8 +22,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from envs.experts import landmarks
-from envs.experts.motion import (CLOSE, HOME_YAW, OPEN, Actions, carry_block, down_euler, gripper_width, hold,
-                                 rise_clear, safe_yaw, servo_action, tcp_position, track)
+from envs.experts.motion import (CLOSE, HOME_YAW, OPEN, Actions, carry_block, commanded_pose, down_euler,
+                                 gripper_width, hold, rise_clear, safe_yaw, servo_action, tcp_position, track)
 from envs.robot import wrap_angle
 from envs.scene import CABINET_Y, DRAWER_SIZE, TABLE_TOP, contacts
 
@@ -269,13 +269,13 @@ def pick(env, color: str, lift: float = LIFT) -> Actions:
     A block in the drawer that reaches under the table top is first drawn out toward the robot, 1 cm up."""
     for _ in range(GRASP_TRIES):
         yield from grasp(env, color)
-        start, euler = env.robot.target_pos.copy(), env.robot.target_orn.copy()
+        start, euler = commanded_pose(env)
         out = _slab_overlap(env, color)
         if out > 0:
             goal = start + [0.0, -out, 0.01]
             yield from track(env, goal, euler, CLOSE, tolerance=0.006, max_steps=20, speed=0.5, max_bias=IK_BIAS,
                              patience=PATIENCE)
-        top = env.robot.target_pos[:2].copy()
+        top = commanded_pose(env)[0][:2]
         yield from track(env, np.r_[top, start[2] + lift], euler, CLOSE, tolerance=0.01, max_steps=30, speed=0.6,
                          max_bias=IK_BIAS, patience=PATIENCE)
         if is_held(env, color):
@@ -308,7 +308,7 @@ def carry(env, color: str, block_goal: Callable[[], np.ndarray], euler, toleranc
 def release(env, color: str, retreat: float = APPROACH) -> Actions:
     """Open the fingers until they let go of the block, then move straight up."""
     yield from hold(env, 15, OPEN, until=lambda: gripper_width(env) > 0.075)
-    top = env.robot.target_pos + [0, 0, retreat]
+    top = commanded_pose(env)[0] + [0, 0, retreat]
     yield from track(env, top, None, OPEN, tolerance=0.01, max_steps=30, max_bias=IK_BIAS, patience=PATIENCE)
 
 
@@ -351,7 +351,8 @@ def drawer_drop_point(env, color: str) -> np.ndarray:
     box = block_box(env, color)
     reach = np.abs(box.rot) @ box.half
     # The hand must stay in front of the table top too (it is 6.4 cm thick across the fingers).
-    hand_y = abs(np.sin(env.robot.target_orn[2])) * 0.032 + abs(np.cos(env.robot.target_orn[2])) * 0.10
+    yaw = commanded_pose(env)[1][2]
+    hand_y = abs(np.sin(yaw)) * 0.032 + abs(np.cos(yaw)) * 0.10
     tcp_to_block = box.center[1] - tcp_position(env)[1]
     lo = front + reach[1] + 0.01
     hi = min(TABLE_EDGE_Y - reach[1] - 0.01, TABLE_EDGE_Y - hand_y - 0.01 + tcp_to_block)
@@ -519,9 +520,11 @@ def unstack_block(env) -> Actions:
     # free table (the oracle fires there), not over the stack, where letting go would stack it again. The arm
     # carries about half the block's weight meanwhile: pressing it down would drag the bottom block along by
     # friction, carrying all of it would lift it off (restacked as soon as it is let go).
-    euler = env.robot.target_orn.copy()
+    # The press is a force law on how far the commanded target sits below the TCP (the arm's stiffness), so its
+    # actions move the target under either reference (``motion.reference_frame``). Under "tcp" the slide starts from
+    # the TCP: a grasp that ended pressing on the block may have left the target up to MAX_LEAD below it.
+    start, euler = commanded_pose(env)
     slide = unstack_slide(env, top, bottom)
-    start = env.robot.target_pos.copy()
     z = start[2]
     for step in range(60):
         if not _touching(env, top, bottom):
@@ -529,7 +532,7 @@ def unstack_block(env) -> Actions:
         z += np.clip(0.5 * (_normal_force(env, top, bottom) - UNSTACK_LOAD) / ARM_STIFFNESS, -0.001, 0.001)
         progress = min(1.0, max(0, step - 3) * 0.006 / max(np.linalg.norm(slide), 1e-6))  # unload first
         goal = np.r_[(start + progress * slide)[:2], z]
-        yield servo_action(env, goal, euler, CLOSE)
+        yield servo_action(env, goal, euler, CLOSE, reference="target")
     # Put it down on the table and let go.
     down = np.r_[landmarks.block_pose(env, top)[0][:2], TABLE_TOP + HALF_HEIGHT + 0.003]
     yield from carry(env, top, lambda: down, _carry_euler(env, top), tolerance=0.006, max_steps=30, speed=0.5)

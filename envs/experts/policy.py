@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from envs.experts import articulated, blocks, cabinet, pick_place
-from envs.experts.motion import ScriptRunner, rise_clear
+from envs.experts.motion import REFERENCES, ScriptRunner, rise_clear
 
 SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
 NEEDS_HELD_BLOCK = frozenset({"place_in_slider", "place_in_drawer", "stack_block"})
@@ -23,10 +23,14 @@ class ScriptedExpert(ScriptRunner):
     """``expert(obs) -> action (7,)`` for the env's current subtask, re-planned at each ``reset()``.
 
     ``env`` is the 7-D CalvinReplica env (wrapped or not). Once a skill has finished, the expert holds its pose.
+    ``reference``: what its actions are computed from, the commanded target (CALVIN's ``use_target_pose``) or the
+    measured TCP, which makes them a function of the observation (``envs.experts.motion``).
     """
 
-    def __init__(self, env):
-        self.env = env.unwrapped
+    def __init__(self, env, reference: str = "target"):
+        if reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {list(REFERENCES)}, got {reference!r}")
+        self.env, self.reference = env.unwrapped, reference
         self._task, self._script, self._gripper = None, None, 1.0
 
     def reset(self) -> None:
