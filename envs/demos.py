@@ -43,6 +43,10 @@ Noise injection: with probability ``--noise`` per segment, at a random step in [
 random push (a constant 0.5 action in a random direction, mostly sideways or up; the expert is paused). The gripper
 command is never perturbed, so a held block is not dropped by the noise itself. The expert then continues; it
 re-reads the state every step, so it corrects. The executed actions are recorded and the perturbed frames flagged.
+With ``--perturb-policy POLICY.pt`` (play mode), a share ``--perturb-probability`` of the segments is first driven
+by that policy for 10-60 steps (flagged as perturbed) before the expert takes over: the expert's corrections then
+start from the states the policy itself reaches, which is what DAgger gathers (here the expert takes over rather
+than labelling the policy's own steps).
 
 Storage: one compressed shard per episode (``shard_000123.npz``, written to a temporary file then renamed) and
 ``manifest.json`` (config, per shard: file, episode, scene, seed, frames, bytes, segments), rewritten atomically
@@ -65,6 +69,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import os
 import sys
@@ -96,6 +101,7 @@ MAX_PREREQUISITES = 4  # task mode: longest prerequisite sequence searched
 MAX_ATTEMPTS = 40  # task mode: start states tried per demonstration before giving up
 IDLE_STEPS = 45  # a segment fails once the expert's arm action has been ~0 (below IDLE_ACTION) this many steps
 IDLE_ACTION = 1e-3
+POLICY_STEPS = (10, 60)  # policy-driven perturbation: the policy acts for this many steps (inclusive) from the start
 
 
 # --- seeding and start states --------------------------------------------------------------------------------------
@@ -232,9 +238,12 @@ class Episode:
 
 
 def perturbed_action(noise_plan, perturbed: bool, expert, obs: dict, rng: np.random.Generator) -> np.ndarray:
-    """The action the env executes at a recorded step: during a push the expert is paused (its last gripper
-    command, robot_obs' last entry, is kept); during jitter, noise on the expert's motion; clipped to [-1, 1]."""
-    if perturbed and noise_plan.push:
+    """The action the env executes at a recorded step: while a policy drives, its action (the expert is paused);
+    during a push the expert is paused too (its last gripper command, robot_obs' last entry, is kept); during
+    jitter, noise on the expert's motion; clipped to [-1, 1]."""
+    if perturbed and noise_plan.driver is not None:
+        action = np.asarray(noise_plan.driver(obs), dtype=np.float64)
+    elif perturbed and noise_plan.push:
         action = np.concatenate([noise_plan.direction, np.zeros(3), [obs["robot_obs"][-1]]])
     else:
         action = np.array(expert(obs), dtype=np.float64)
@@ -243,10 +252,47 @@ def perturbed_action(noise_plan, perturbed: bool, expert, obs: dict, rng: np.ran
     return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
-class Perturbation:
-    """Where and how one segment's expert is perturbed (drawn up front, so every segment draws alike)."""
+class PolicyDriver:
+    """A policy that drives the first steps of some segments (``--perturb-policy``), so that the expert's
+    corrections start from states that policy reaches: DAgger's idea, with the expert taking over instead of
+    labelling. ``policy`` has SB3's ``predict`` and an ``observation_space`` whose keys the recording's observation
+    holds (a state VLAPolicy, or an rgb one at the recording's resolutions); its chunks are played one row a step."""
 
-    def __init__(self, rng: np.random.Generator, probability: float):
+    def __init__(self, policy, probability: float):
+        if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 < probability <= 1:
+            raise ValueError(f"perturb_probability={probability!r}: expected a probability in (0, 1]")
+        self.policy, self.probability, self.rows = policy, float(probability), []
+        self.keys = list(policy.observation_space.spaces)
+
+    def check(self, observation_space) -> None:
+        ours = observation_space.spaces
+        wrong = {k: s.shape for k, s in self.policy.observation_space.spaces.items()
+                 if k not in ours or ours[k].shape != s.shape}
+        if wrong:
+            raise ValueError(f"the perturbing policy needs observations {wrong} that this recording does not give "
+                             f"(it gives {({k: v.shape for k, v in ours.items()})})")
+
+    def reset(self) -> None:
+        self.rows = []
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        if not self.rows:
+            chunk = self.policy.predict({k: obs[k] for k in self.keys}, deterministic=True)[0]
+            self.rows = list(np.asarray(chunk, np.float64).reshape(-1, 7))
+        return self.rows.pop(0)
+
+
+class Perturbation:
+    """Where and how one segment's expert is perturbed (drawn up front, so every segment draws alike). With a
+    ``driver``, a segment is first driven by it (with its probability) and otherwise perturbed as without one."""
+
+    def __init__(self, rng: np.random.Generator, probability: float, driver: PolicyDriver | None = None):
+        self.driver = None
+        if driver is not None and rng.random() < driver.probability:  # drawn only with a driver: old data unchanged
+            self.driver, self.active, self.onset = driver, True, 0
+            self.length, self.push = int(rng.integers(POLICY_STEPS[0], POLICY_STEPS[1] + 1)), False
+            driver.reset()
+            return
         self.active = bool(rng.random() < probability)
         self.onset = int(rng.integers(NOISE_ONSET))
         self.length = int(rng.integers(NOISE_STEPS[0], NOISE_STEPS[1] + 1))
@@ -282,7 +328,7 @@ def drive_expert(env, expert, obs: dict, noise_plan: Perturbation, rng: np.rando
 
 
 def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
-                episode: Episode | None) -> Segment:
+                episode: Episode | None, driver: PolicyDriver | None = None) -> Segment:
     """Start ``task`` from the current state with a training paraphrase drawn from ``rng`` and run the expert
     (perturbed with probability ``noise``) until the oracle fires, 360 steps pass or the expert stands still for
     IDLE_STEPS; frames go to ``episode`` (None: not recorded). ``env`` is unwrapped."""
@@ -290,7 +336,8 @@ def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
     start_info = env.get_info()
     expert.reset()
     start = len(episode) if episode is not None else 0
-    success, perturbed_any = drive_expert(env, expert, obs, Perturbation(rng, noise), rng, episode, IDLE_STEPS)
+    plan = Perturbation(rng, noise, driver)
+    success, perturbed_any = drive_expert(env, expert, obs, plan, rng, episode, IDLE_STEPS)
     end = len(episode) if episode is not None else 0
     also = sorted(completed_tasks(start_info, env.get_info()) - {task})
     return Segment(start, end, task, env.instruction, success, perturbed_any, also)
@@ -302,7 +349,8 @@ def feasible_tasks(state: dict, skills) -> list[str]:
 
 
 def record_play_episode(env, expert, starts: TrainStarts, scene: str, index: int, seed: int, subtasks: int,
-                        noise: float, skills, resolutions: tuple[int, int]) -> Episode:
+                        noise: float, skills, resolutions: tuple[int, int],
+                        driver: PolicyDriver | None = None) -> Episode:
     """Play episode ``index``: training chain ``index``'s start state, then up to ``subtasks`` random feasible
     subtasks."""
     rng, stream = keyed_rng(seed, 0, index), stream_seed(seed, 0)
@@ -315,7 +363,7 @@ def record_play_episode(env, expert, starts: TrainStarts, scene: str, index: int
             episode.end_reason = "no feasible task"
             break
         task = options[int(rng.integers(len(options)))]
-        segment = run_segment(env, expert, task, rng, noise, episode)
+        segment = run_segment(env, expert, task, rng, noise, episode, driver)
         episode.segments.append(segment)
         if not segment.success:
             episode.end_reason = "failed"
@@ -548,10 +596,13 @@ def _progress(disable: bool):
 def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, seed: int = 0,
            static_resolution: int = 64, gripper_resolution: int = 64, subtasks_per_episode: int = 8,
            noise: float = 0.3, tasks: Sequence[str] | str | None = None, demos: int | None = None,
-           progress: bool = True, expert_reference: str = "target") -> dict:
+           progress: bool = True, expert_reference: str = "target", perturb_policy: str | Path | None = None,
+           perturb_probability: float = 0.5) -> dict:
     """Record (or resume) a play recording (``episodes``) or per-task demonstrations (``tasks``, ``demos``) in
     ``out``; returns the manifest. See the module docstring. ``expert_reference``: what the expert computes its
-    actions from (``envs.experts.motion``): the commanded target, or the TCP in view ("tcp")."""
+    actions from (``envs.experts.motion``): the commanded target, or the TCP in view ("tcp"). ``perturb_policy``:
+    a saved VLAPolicy that drives the first steps of a share ``perturb_probability`` of the play segments
+    (``PolicyDriver``)."""
     from envs.experts import SKILLS, ScriptedExpert
     from envs.experts.motion import REFERENCES
 
@@ -565,6 +616,15 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
                      skills)
     if expert_reference != "target":  # only then: recordings made before the option resume as they are
         config["expert_reference"] = expert_reference
+    driver = None
+    if perturb_policy is not None:
+        if tasks is not None:
+            raise ValueError("perturb_policy is for play data (episodes), not per-task demonstrations")
+        from tempo_sb3.evaluation import load_model  # the policy side; the recorder needs it only here
+
+        driver = PolicyDriver(load_model(perturb_policy), perturb_probability)
+        digest = hashlib.sha256(Path(perturb_policy).read_bytes()).hexdigest()[:16]
+        config["perturb_policy"] = dict(sha256=digest, probability=float(perturb_probability))
     total = episodes if tasks is None else len(tasks) * demos
     resolutions = (static_resolution, gripper_resolution)
     envs_by_scene: dict = {}
@@ -577,11 +637,13 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
             scene = scenes[demo % len(scenes)]
         if scene not in envs_by_scene:
             env = _make_env(scene, *resolutions)
+            if driver is not None:
+                driver.check(env.observation_space)
             envs_by_scene[scene] = (env, ScriptedExpert(env, reference=expert_reference), TrainStarts(env))
         env, expert, starts = envs_by_scene[scene]
         if tasks is None:
             return scene, record_play_episode(env, expert, starts, scene, i, seed, subtasks_per_episode, noise, skills,
-                                              resolutions)
+                                              resolutions, driver)
         return scene, record_task_demo(env, expert, starts, scene, i, task, demo, demos, seed, noise, skills,
                                        resolutions)
 
@@ -658,6 +720,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--expert-reference", choices=("target", "tcp"), default="target",
                         help="what the expert computes its actions from: the commanded target pose (CALVIN's "
                              "use_target_pose, hidden from robot_obs) or the TCP in robot_obs")
+    parser.add_argument("--perturb-policy", type=Path, default=None,
+                        help="a saved VLAPolicy (policy.pt) that drives the first 10-60 steps of some segments; the "
+                             "expert then takes over from where it left the scene (its steps are flagged perturbed)")
+    parser.add_argument("--perturb-probability", type=float, default=0.5,
+                        help="with --perturb-policy: the share of segments it drives")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.task is None and args.episodes is None:
@@ -680,7 +747,8 @@ def main(argv=None) -> int:
     try:
         manifest = record(args.out, args.scenes, args.episodes, args.seed, args.static_resolution,
                           args.gripper_resolution, args.subtasks_per_episode, args.noise, args.task, args.demos,
-                          progress=not args.no_progress, expert_reference=args.expert_reference)
+                          progress=not args.no_progress, expert_reference=args.expert_reference,
+                          perturb_policy=args.perturb_policy, perturb_probability=args.perturb_probability)
     except (ValueError, RuntimeError) as error:  # e.g. a folder holding another config; a task never succeeding
         print(f"error: {error}", file=sys.stderr)
         return 1

@@ -117,6 +117,36 @@ def test_tcp_reference_recording_is_its_own_config(tmp_path):
         demos.record(tmp_path / "other", ["D"], episodes=1, expert_reference="joints", **SMALL)
 
 
+def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
+    import gymnasium as gym
+
+    policy_path = ROOT / "checkpoints" / "sft_state_abc" / "policy.pt"
+    manifest = demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_policy=policy_path,
+                            perturb_probability=1.0, **SMALL)
+    assert manifest["config"]["perturb_policy"]["probability"] == 1.0
+    segments = list(demos.iter_segments(tmp_path / "run"))
+    assert segments and all(seg["success"] for seg in segments)
+    for seg in segments:  # the policy's steps come first, then the expert's, which are SFT targets
+        flagged = seg["perturbed"]
+        driven = int(np.argmin(flagged))
+        assert demos.POLICY_STEPS[0] <= driven <= demos.POLICY_STEPS[1] and not flagged[driven:].any()
+    with pytest.raises(ValueError, match="another config.*perturb_policy"):
+        demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_policy=policy_path,
+                     perturb_probability=0.5, **SMALL)
+    with pytest.raises(ValueError, match="perturb_probability=0: expected a probability in \\(0, 1\\]"):
+        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=policy_path, perturb_probability=0,
+                     **SMALL)
+    with pytest.raises(ValueError, match="does not exist"):
+        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=tmp_path / "none.pt", **SMALL)
+
+    class DepthPolicy:  # needs an observation the recording does not give
+        observation_space = gym.spaces.Dict({"depth_static": gym.spaces.Box(0, 1, (32, 32))})
+
+    driver = demos.PolicyDriver(DepthPolicy(), 0.5)
+    with pytest.raises(ValueError, match="needs observations .*depth_static"):
+        driver.check(gym.spaces.Dict({"robot_obs": gym.spaces.Box(-1, 1, (15,))}))
+
+
 def test_task_mode_records_successful_demos(tmp_path):
     task = "open_drawer" if "open_drawer" in SKILLS else sorted(SKILLS)[0]
     manifest = demos.record(tmp_path, ["A", "C"], tasks=[task], demos=2, seed=0, noise=0.0, **SMALL)

@@ -12,8 +12,9 @@ something the policy cannot see. With ``reference="tcp"`` (``ScriptedExpert(env,
 from the measured TCP pose instead, the pose in ``robot_obs``, as CALVIN's own ``rel_actions`` are labelled
 (target − TCP): a servo toward a goal is then a function of the observation, and since the target integrates
 the actions, it still settles the TCP exactly on the goal (asking for ``TCP_GAIN`` of the error each step, so as
-not to overshoot it). One guard reads the target: no action lets it lead the
-TCP by more than ``MAX_LEAD`` (a goal the arm cannot reach would otherwise wind the target up without bound).
+not to overshoot it). Two things still read the target: a guard that lets no action put it more than ``MAX_LEAD``
+ahead of the TCP (a goal the arm cannot reach would otherwise wind it up without bound), and unstack_block's slide,
+a force law on the target's offset below the TCP (``pick_place.unstack_block``).
 
 The one closed-loop move is ``track``: it servos the commanded target toward a goal (fixed, or re-read every step)
 and ends on the *real* TCP, never on the commanded target (with noise injected into the actions the target never
