@@ -258,10 +258,11 @@ class PolicyDriver:
     labelling. ``policy`` has SB3's ``predict`` and an ``observation_space`` whose keys the recording's observation
     holds (a state VLAPolicy, or an rgb one at the recording's resolutions); its chunks are played one row a step."""
 
-    def __init__(self, policy, probability: float):
+    def __init__(self, policy, probability: float, prelude: bool = True):
         if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 < probability <= 1:
             raise ValueError(f"perturb_probability={probability!r}: expected a probability in (0, 1]")
         self.policy, self.probability, self.rows = policy, float(probability), []
+        self.prelude = bool(prelude)  # False: the expert takes over mid-skill, without opening and rising first
         self.keys = list(policy.observation_space.spaces)
 
     def check(self, observation_space) -> None:
@@ -334,9 +335,9 @@ def run_segment(env, expert, task: str, rng: np.random.Generator, noise: float,
     IDLE_STEPS; frames go to ``episode`` (None: not recorded). ``env`` is unwrapped."""
     obs, _ = env.start_task(task, instruction_for(task, split="train", rng=rng))
     start_info = env.get_info()
-    expert.reset()
-    start = len(episode) if episode is not None else 0
     plan = Perturbation(rng, noise, driver)
+    expert.reset(prelude=plan.driver is None or plan.driver.prelude)
+    start = len(episode) if episode is not None else 0
     success, perturbed_any = drive_expert(env, expert, obs, plan, rng, episode, IDLE_STEPS)
     end = len(episode) if episode is not None else 0
     also = sorted(completed_tasks(start_info, env.get_info()) - {task})
@@ -597,12 +598,12 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
            static_resolution: int = 64, gripper_resolution: int = 64, subtasks_per_episode: int = 8,
            noise: float = 0.3, tasks: Sequence[str] | str | None = None, demos: int | None = None,
            progress: bool = True, expert_reference: str = "target", perturb_policy: str | Path | None = None,
-           perturb_probability: float = 0.5) -> dict:
+           perturb_probability: float = 0.5, perturb_prelude: bool = True) -> dict:
     """Record (or resume) a play recording (``episodes``) or per-task demonstrations (``tasks``, ``demos``) in
     ``out``; returns the manifest. See the module docstring. ``expert_reference``: what the expert computes its
     actions from (``envs.experts.motion``): the commanded target, or the TCP in view ("tcp"). ``perturb_policy``:
     a saved VLAPolicy that drives the first steps of a share ``perturb_probability`` of the play segments
-    (``PolicyDriver``)."""
+    (``PolicyDriver``); ``perturb_prelude=False``: the expert then takes over without its prelude."""
     from envs.experts import SKILLS, ScriptedExpert
     from envs.experts.motion import REFERENCES
 
@@ -622,9 +623,10 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
             raise ValueError("perturb_policy is for play data (episodes), not per-task demonstrations")
         from tempo_sb3.evaluation import load_model  # the policy side; the recorder needs it only here
 
-        driver = PolicyDriver(load_model(perturb_policy), perturb_probability)
+        driver = PolicyDriver(load_model(perturb_policy), perturb_probability, perturb_prelude)
         digest = hashlib.sha256(Path(perturb_policy).read_bytes()).hexdigest()[:16]
-        config["perturb_policy"] = dict(sha256=digest, probability=float(perturb_probability))
+        config["perturb_policy"] = dict(sha256=digest, probability=float(perturb_probability),
+                                        **({} if perturb_prelude else {"prelude": False}))
     total = episodes if tasks is None else len(tasks) * demos
     resolutions = (static_resolution, gripper_resolution)
     envs_by_scene: dict = {}
@@ -725,6 +727,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                              "expert then takes over from where it left the scene (its steps are flagged perturbed)")
     parser.add_argument("--perturb-probability", type=float, default=0.5,
                         help="with --perturb-policy: the share of segments it drives")
+    parser.add_argument("--perturb-no-prelude", action="store_true",
+                        help="with --perturb-policy: the expert takes over mid-skill, without first opening the hand "
+                             "and rising to a safe height")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.task is None and args.episodes is None:
@@ -748,7 +753,8 @@ def main(argv=None) -> int:
         manifest = record(args.out, args.scenes, args.episodes, args.seed, args.static_resolution,
                           args.gripper_resolution, args.subtasks_per_episode, args.noise, args.task, args.demos,
                           progress=not args.no_progress, expert_reference=args.expert_reference,
-                          perturb_policy=args.perturb_policy, perturb_probability=args.perturb_probability)
+                          perturb_policy=args.perturb_policy, perturb_probability=args.perturb_probability,
+                          perturb_prelude=not args.perturb_no_prelude)
     except (ValueError, RuntimeError) as error:  # e.g. a folder holding another config; a task never succeeding
         print(f"error: {error}", file=sys.stderr)
         return 1

@@ -62,3 +62,20 @@ def test_skill_starts_from_a_wrist_wound_past_its_limit(make_env, chains, task):
     xy = env.robot.tcp_pose()[0][:2]
     assert abs(predicted_j7(env, HOME_YAW, xy)) > J7_LIMIT, "set-up: the wrist should be wound past its limit"
     assert run_expert(env)[0]
+
+
+def test_reset_without_prelude_starts_the_skill_itself(make_env, chains):
+    from envs.experts import SKILLS, ScriptedExpert
+
+    env = make_env("D")
+    k = find_chain(chains, "open_drawer")
+    env.reset(options={"chain": k})
+    assert run_expert(env)[0]
+    env.reset()  # the chain's next subtask, with the hand still on the knob below the table top
+    task, expert = env.task, ScriptedExpert(env)
+    expert.reset(prelude=False)
+    assert expert._script.gi_code.co_name != "with_prelude"
+    np.testing.assert_array_equal(expert(None), next(SKILLS[task](env)))  # nothing stepped in between
+    expert.reset()
+    assert expert._script.gi_code.co_name == "with_prelude"
+    np.testing.assert_array_equal(expert(None), next(rise_clear(env)))

@@ -33,11 +33,12 @@ class ScriptedExpert(ScriptRunner):
         self.env, self.reference = env.unwrapped, reference
         self._task, self._script, self._gripper = None, None, 1.0
 
-    def reset(self) -> None:
+    def reset(self, prelude: bool = True) -> None:
+        """Plan the current subtask; ``prelude=False`` starts the skill itself, from wherever the hand is."""
         self._task = self.env.task
         if self._task not in SKILLS:
             raise ValueError(f"no scripted expert for task {self._task!r}")
-        self._script = with_prelude(self.env, self._task)
+        self._script = with_prelude(self.env, self._task) if prelude else SKILLS[self._task](self.env)
         self._gripper = float(self.env.robot.gripper_action)
 
     def _stale(self) -> bool:  # a new instruction (the env moved on to the chain's next subtask) needs a new script
