@@ -46,7 +46,8 @@ re-reads the state every step, so it corrects. The executed actions are recorded
 With ``--perturb-policy POLICY.pt`` (play mode), a share ``--perturb-probability`` of the segments is first driven
 by that policy for 10-60 steps (flagged as perturbed) before the expert takes over: the expert's corrections then
 start from the states the policy itself reaches, which is what DAgger gathers (here the expert takes over rather
-than labelling the policy's own steps).
+than labelling the policy's own steps). The expert starts its skill over, prelude included, unless
+``--perturb-no-prelude`` makes it take over mid-skill.
 
 Storage: one compressed shard per episode (``shard_000123.npz``, written to a temporary file then renamed) and
 ``manifest.json`` (config, per shard: file, episode, scene, seed, frames, bytes, segments), rewritten atomically
@@ -736,6 +737,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("give --episodes (play data) or --task with --demos (per-task demonstrations)")
     if args.task is not None and args.demos is None:
         parser.error("--task needs --demos (demonstrations per task)")
+    if args.perturb_policy is None and (args.perturb_no_prelude or args.perturb_probability != 0.5):
+        parser.error("--perturb-probability and --perturb-no-prelude go with --perturb-policy")
     try:
         from envs.experts import SKILLS
 

@@ -197,6 +197,7 @@ def test_side_effects_on_fixtures_update_the_tracked_state():
     (["--episodes", "1", "--gripper-resolution", "1024"], "gripper_resolution=1024"),
     (["--episodes", "1", "--noise", "1.5"], "noise=1.5: expected a probability"),
     (["--episodes", "1", "--seed", "-1"], "seed must be a non-negative int"),
+    (["--episodes", "1", "--perturb-no-prelude"], "go with --perturb-policy"),
 ])
 def test_bad_arguments_give_one_clear_error(argv, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
