@@ -32,6 +32,7 @@ from rich.console import Console
 
 import envs
 from envs.checks import positive_int, require
+from envs.experts.motion import REFERENCES
 from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
 POLICIES = ("random", "expert", "model")
@@ -84,7 +85,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="which policy to run (default: model when --model is given, else random)")
     parser.add_argument("--model", type=Path, default=None, help="a saved VLAPolicy (policy.pt from train.py)")
     parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
-    parser.add_argument("--expert-reference", choices=("target", "tcp"), default="target",
+    parser.add_argument("--expert-reference", choices=REFERENCES, default="target",
                         help="expert: compute actions from the commanded target pose or from the TCP in robot_obs")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,

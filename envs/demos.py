@@ -707,6 +707,8 @@ def _write_manifest(out: Path, manifest: dict) -> None:
 
 # --- command line --------------------------------------------------------------------------------------------------
 def parse_args(argv=None) -> argparse.Namespace:
+    from envs.experts.motion import REFERENCES
+
     parser = argparse.ArgumentParser(prog="python -m envs.demos", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", nargs="+", default=["D"], metavar="SCENE", help="scenes among A B C D")
@@ -720,7 +722,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--gripper-resolution", type=int, default=64, help="gripper camera size (CALVIN: 84)")
     parser.add_argument("--subtasks-per-episode", type=int, default=8, help="play mode: subtasks chained per episode")
     parser.add_argument("--noise", type=float, default=0.3, help="probability that a segment is perturbed")
-    parser.add_argument("--expert-reference", choices=("target", "tcp"), default="target",
+    parser.add_argument("--expert-reference", choices=REFERENCES, default="target",
                         help="what the expert computes its actions from: the commanded target pose (CALVIN's "
                              "use_target_pose, hidden from robot_obs) or the TCP in robot_obs")
     parser.add_argument("--perturb-policy", type=Path, default=None,

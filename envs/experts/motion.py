@@ -71,14 +71,19 @@ def reference_frame(reference: str):
         _reference.reset(token)
 
 
+def _from_tcp(reference: str | None = None) -> bool:
+    """Whether actions are computed from the TCP: ``reference`` if given, else the current one."""
+    return (reference or _reference.get()) == "tcp"
+
+
 def reference_gain(reference: str | None = None) -> float:
-    return TCP_GAIN if (reference or _reference.get()) == "tcp" else 1.0
+    return TCP_GAIN if _from_tcp(reference) else 1.0
 
 
 def commanded_pose(env, reference: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The pose the primitives plan from (copies): the commanded target, or under the "tcp" reference the TCP.
     ``reference`` overrides the current one."""
-    if (reference or _reference.get()) == "tcp":
+    if _from_tcp(reference):
         position, euler = env.robot.tcp_pose()
         return np.array(position, float), np.array(euler, float)
     return env.robot.target_pos.copy(), env.robot.target_orn.copy()
@@ -128,7 +133,7 @@ def limit_lead(env, action: np.ndarray) -> np.ndarray:
     """Under the "tcp" reference, shorten the motion so that the commanded target ends at most ``MAX_LEAD`` (and
     ``MAX_LEAD_ORN`` per angle) from the TCP, or no farther than it already was (then it may only close in)."""
     action = np.asarray(action, np.float64)
-    if _reference.get() == "tcp":
+    if _from_tcp():
         robot = env.robot
         tcp, tcp_euler = robot.tcp_pose()
         lead = robot.target_pos - tcp
@@ -189,7 +194,7 @@ def target_settled(env, position, euler, last_tcp) -> bool:
     the IK, a load or an obstacle lets it get). Under the "tcp" reference the target goes wherever the TCP needs it
     (it integrates the error), so only the TCP's rest counts."""
     robot = env.robot
-    if _reference.get() == "tcp":
+    if _from_tcp():
         return bool(np.linalg.norm(tcp_position(env) - last_tcp) < STILL)
     return bool(np.linalg.norm(np.asarray(position) - robot.target_pos) < SETTLED_POS
                 and np.all(np.abs(wrap_angle(np.asarray(euler) - robot.target_orn)) < SETTLED_ORN)
@@ -215,7 +220,7 @@ def track(env, goal, euler=None, gripper: float = OPEN, *, tolerance: float = 0.
     """
     target = goal if callable(goal) else (lambda fixed=np.asarray(goal, dtype=float): fixed)
     euler = commanded_pose(env)[1] if euler is None else np.asarray(euler, dtype=float)
-    if _reference.get() == "tcp":
+    if _from_tcp():
         max_bias = 0.0  # the target integrates the error by itself
         # Under "target" the commanded target sits on the goal when the move ends, and the arm carries on to it;
         # under "tcp" nothing does, so the move ends closer.
@@ -303,7 +308,7 @@ def rise_clear(env, height: float = SAFE_HEIGHT) -> Actions:
         # It ends within 1 cm of ``up``: at ``height`` at least. Under "target" the arm then carries on to it (the
         # target is there); under "tcp" it stays, and a hand beside a stack of two would still catch the top block
         # when a skill closes the fingers, so it aims 1 cm higher.
-        up = np.array([tcp[0], tcp[1], height + (0.01 if _reference.get() == "target" else 0.02)])
+        up = np.array([tcp[0], tcp[1], height + (0.02 if _from_tcp() else 0.01)])
         yield from track(env, up, None, OPEN, tolerance=0.01, max_steps=40, max_bias=0.02, patience=3)
     yield from unwind_wrist(env, OPEN)
 
