@@ -44,10 +44,11 @@ DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1, "model": 10}  # the expert ac
 class ExpertPolicy:
     """``ScriptedExpert`` under the protocol: a subtask without a skill raises ``SubtaskUnsupported``."""
 
-    def __init__(self, env, reference: str = "target"):
+    def __init__(self, env, reference: str | None = None):
         from envs.experts import SKILLS, ScriptedExpert
+        from envs.experts.policy import RECORDING_REFERENCE
 
-        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env, reference=reference)
+        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env, reference=reference or RECORDING_REFERENCE)
 
     def reset(self) -> None:
         try:
@@ -68,7 +69,7 @@ def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: d
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
-                expert_reference: str = "target"):
+                expert_reference: str | None = None):
     """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.evaluation.load_model``)."""
     if name == "model":
         from tempo_sb3.evaluation import ModelPolicy
@@ -85,8 +86,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="which policy to run (default: model when --model is given, else random)")
     parser.add_argument("--model", type=Path, default=None, help="a saved VLAPolicy (policy.pt from train.py)")
     parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
-    parser.add_argument("--expert-reference", choices=REFERENCES, default="target",
-                        help="expert: compute actions from the commanded target pose or from the TCP in robot_obs")
+    parser.add_argument("--expert-reference", choices=REFERENCES, default=None,
+                        help="expert: compute actions from the TCP in robot_obs (the default) or from the commanded "
+                             "target pose (what the expert used before session 11)")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
                         help="a real-robot replica instead of CALVIN: success over --trials episodes")
@@ -130,8 +132,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--instructions is for CALVIN's chains; the real-robot replicas have one instruction each")
     if args.env is not None and args.policy == "expert":
         parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
-    if args.expert_reference != "target" and args.policy != "expert":
+    if args.expert_reference is not None and args.policy != "expert":
         parser.error(f"--expert-reference {args.expert_reference} is for --policy expert")
+    if args.policy == "expert" and args.expert_reference is None:
+        from envs.experts.policy import RECORDING_REFERENCE
+
+        args.expert_reference = RECORDING_REFERENCE
     if args.obs_mode is None:
         args.obs_mode = DEFAULT_OBS_MODE[args.policy]
     if args.action_chunk is None:

@@ -9,7 +9,7 @@ An episode starts from a training chain's start state and chains up to ``--subta
 subtasks: the symbolic state is tracked with ``envs.chains.apply_task`` from the chain's initial state, each
 subtask is drawn uniformly among the tasks whose precondition holds and that have a skill in
 ``envs.experts.SKILLS``, started with ``env.start_task`` (a training paraphrase) and run with ``ScriptedExpert``
-for up to 360 control steps. A failed subtask ends the episode (its frames are kept, the segment is marked
+(computing its actions from the TCP in view unless ``--expert-reference target``) for up to 360 control steps. A failed subtask ends the episode (its frames are kept, the segment is marked
 failed); a subtask also fails early once the expert has stood still for 45 steps (its skill has ended or given up
 without the oracle firing: the rest of the 360 steps would only be frames of a motionless arm). Each segment also
 lists the other tasks whose oracles fired over it (``also``, CALVIN-style extra labels); when one of them moved the
@@ -598,16 +598,19 @@ def _progress(disable: bool):
 def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, seed: int = 0,
            static_resolution: int = 64, gripper_resolution: int = 64, subtasks_per_episode: int = 8,
            noise: float = 0.3, tasks: Sequence[str] | str | None = None, demos: int | None = None,
-           progress: bool = True, expert_reference: str = "target", perturb_policy: str | Path | None = None,
+           progress: bool = True, expert_reference: str | None = None, perturb_policy: str | Path | None = None,
            perturb_probability: float = 0.5, perturb_prelude: bool = True) -> dict:
     """Record (or resume) a play recording (``episodes``) or per-task demonstrations (``tasks``, ``demos``) in
     ``out``; returns the manifest. See the module docstring. ``expert_reference``: what the expert computes its
-    actions from (``envs.experts.motion``): the commanded target, or the TCP in view ("tcp"). ``perturb_policy``:
+    actions from (``envs.experts.motion``): the TCP in view ("tcp", the expert's default), or the commanded target
+    ("target"). ``perturb_policy``:
     a saved VLAPolicy that drives the first steps of a share ``perturb_probability`` of the play segments
     (``PolicyDriver``); ``perturb_prelude=False``: the expert then takes over without its prelude."""
     from envs.experts import SKILLS, ScriptedExpert
     from envs.experts.motion import REFERENCES
+    from envs.experts.policy import RECORDING_REFERENCE
 
+    expert_reference = RECORDING_REFERENCE if expert_reference is None else expert_reference
     if expert_reference not in REFERENCES:
         raise ValueError(f"expert_reference must be one of {list(REFERENCES)}, got {expert_reference!r}")
     skills = frozenset(SKILLS)
@@ -708,6 +711,7 @@ def _write_manifest(out: Path, manifest: dict) -> None:
 # --- command line --------------------------------------------------------------------------------------------------
 def parse_args(argv=None) -> argparse.Namespace:
     from envs.experts.motion import REFERENCES
+    from envs.experts.policy import RECORDING_REFERENCE
 
     parser = argparse.ArgumentParser(prog="python -m envs.demos", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -722,9 +726,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--gripper-resolution", type=int, default=64, help="gripper camera size (CALVIN: 84)")
     parser.add_argument("--subtasks-per-episode", type=int, default=8, help="play mode: subtasks chained per episode")
     parser.add_argument("--noise", type=float, default=0.3, help="probability that a segment is perturbed")
-    parser.add_argument("--expert-reference", choices=REFERENCES, default="target",
-                        help="what the expert computes its actions from: the commanded target pose (CALVIN's "
-                             "use_target_pose, hidden from robot_obs) or the TCP in robot_obs")
+    parser.add_argument("--expert-reference", choices=REFERENCES, default=RECORDING_REFERENCE,
+                        help="what the expert computes its actions from: the TCP in robot_obs (default) or the "
+                             "commanded target pose (CALVIN's use_target_pose, hidden from robot_obs; what every "
+                             "recording before session 11 used)")
     parser.add_argument("--perturb-policy", type=Path, default=None,
                         help="a saved VLAPolicy (policy.pt) that drives the first 10-60 steps of some segments; the "
                              "expert then takes over from where it left the scene (its steps are flagged perturbed)")

@@ -104,15 +104,16 @@ def test_interrupted_recording_resumes_to_the_same_data(tmp_path):
         demos.record(resumed, ["D"], episodes=2, seed=1, noise=0.1, **SMALL)
 
 
-def test_tcp_reference_recording_is_its_own_config(tmp_path):
-    target = demos.record(tmp_path / "target", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)
-    tcp = demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, expert_reference="tcp", **SMALL)
+def test_target_reference_recording_is_its_own_config(tmp_path):
+    target = demos.record(tmp_path / "target", ["D"], episodes=1, seed=2, noise=0.0, expert_reference="target",
+                          **SMALL)
+    tcp = demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)  # the default
     assert "expert_reference" not in target["config"]  # recordings made before the option resume unchanged
     assert tcp["config"]["expert_reference"] == "tcp" and tcp["totals"]["successful_segments"] > 0
     first = [next(demos.iter_segments(tmp_path / name))["rel_actions"] for name in ("target", "tcp")]
     assert not np.array_equal(*[a[:20] for a in first])  # same episode, other actions
     with pytest.raises(ValueError, match="another config.*expert_reference"):
-        demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)
+        demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, expert_reference="target", **SMALL)
     with pytest.raises(ValueError, match="expert_reference must be one of .*got 'joints'"):
         demos.record(tmp_path / "other", ["D"], episodes=1, expert_reference="joints", **SMALL)
 

@@ -1,6 +1,7 @@
 """The expert's action reference (envs/experts/motion.py): under ``reference="tcp"`` the actions are computed from the
 TCP in ``robot_obs``, not from the commanded target the observation does not hold, and the target is never wound up
-more than ``MAX_LEAD`` ahead of the TCP; the default ("target") is what every recording before it used."""
+more than ``MAX_LEAD`` ahead of the TCP. "target" is ``ScriptedExpert``'s default (every other expert test runs it);
+"tcp" is the recorder's."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 from conftest import find_chain, run_expert
 
+import evaluate
+from envs import demos
 from envs.experts import ScriptedExpert
 from envs.experts.motion import MAX_LEAD, commanded_pose, reference_frame, servo_action, track
 from envs.scene import TABLE_TOP
@@ -59,6 +62,11 @@ def test_tcp_reference_expert_solves_its_subtask(make_env, chains, task):
     env = make_env("D")
     env.reset(options={"chain": find_chain(chains, task)})
     assert run_expert(env, ScriptedExpert(env, reference="tcp"))[0]
+
+
+def test_the_recorder_and_the_expert_evaluation_default_to_the_tcp_reference(tmp_path):
+    assert demos.parse_args(["--episodes", "1", "--out", str(tmp_path / "new")]).expert_reference == "tcp"
+    assert evaluate.parse_args(["--policy", "expert", "--n-chains", "1"]).expert_reference == "tcp"
 
 
 def test_unknown_reference_is_refused(make_env):

@@ -5,6 +5,12 @@ from __future__ import annotations
 from envs.experts import articulated, blocks, cabinet, pick_place
 from envs.experts.motion import REFERENCES, ScriptRunner, rise_clear
 
+# What the recorder (``envs.demos``) and ``evaluate.py --policy expert`` run the expert with unless told otherwise:
+# policies trained on "tcp" recordings score higher (README, "a TCP-referenced expert"). ``ScriptedExpert`` itself
+# keeps "target", the reference its skills were written and tested for (under "tcp" the last push of a block is
+# slowed by ``motion.MAX_LEAD``, and the oracle can fire before the fingers are off the block).
+RECORDING_REFERENCE = "tcp"
+
 SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **pick_place.SKILLS, **cabinet.SKILLS}
 NEEDS_HELD_BLOCK = frozenset({"place_in_slider", "place_in_drawer", "stack_block"})
 
@@ -24,7 +30,7 @@ class ScriptedExpert(ScriptRunner):
 
     ``env`` is the 7-D CalvinReplica env (wrapped or not). Once a skill has finished, the expert holds its pose.
     ``reference``: what its actions are computed from, the commanded target (CALVIN's ``use_target_pose``) or the
-    measured TCP, which makes them a function of the observation (``envs.experts.motion``).
+    measured TCP, which makes them a function of the observation (``envs.experts.motion``; the recorder's default).
     """
 
     def __init__(self, env, reference: str = "target"):
