@@ -3,7 +3,7 @@
 
     python -m envs.demos --scenes A B C --episodes 250 --out data/play_abc           # record demonstrations
     python train.py --algo sft --demos data/play_abc --backbone state --out runs/sft_state_abc --minutes 30
-    python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml \
+    python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml \\
         --pretrained runs/sft_state_abc/policy.pt --seed 0 --tensorboard-log runs/tb
     python evaluate.py --model logs/tempo/CalvinReplica-D-v0_1/CalvinReplica-D-v0.zip --n-chains 1000 --workers 2
 
