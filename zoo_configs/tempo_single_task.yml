@@ -3,7 +3,7 @@ CalvinReplica-D-v0:
   n_timesteps: 4000
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
-  pretrained: 'checkpoints/sft_state_abc/policy.pt'
+  pretrained: 'checkpoints/sft_state_abc_dagger/policy.pt'
   update_ratio: '5:1'
   task_set: ['open_drawer']
   buffer_size: 100000
