@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
 
     table = Table(title=f"last value of {args.tag}")
     for column in ("run", "step", "value"):
-        table.add_column(column, justify="left" if column == "run" else "right")
+        table.add_column(column, justify="left" if column == "run" else "right", overflow="fold")
     for run_dir in runs:
         point = last_value(run_dir, args.tag)
         step, value = ("–", "not logged") if point is None else (str(point[0]), f"{point[1]:.4g}")
