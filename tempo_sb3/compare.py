@@ -7,6 +7,13 @@
 Per group: SR1-SR5 averaged over its runs; Avg. Len. as mean ± std over the runs (population std, as the README's
 other tables), each run's own value; and the standard error of one run's Avg. Len. from its chains' scores
 (SR_k - SR_{k+1} is the share of chains scoring exactly k), which says how much of a gap between runs is chain noise.
+
+Two runs on the same chains, chain by chain (``--pair A.json B.json``, repeatable): the mean of A's score minus B's
+over the chains and its paired standard error. Both runs meet the same chains, so what a chain makes easy or hard
+for both cancels, and the paired error is the smaller one when the runs agree chain by chain.
+
+    python -m tempo_sb3.compare --pair results/s11/eval_default_tempo_s3.json \\
+        results/s11/eval_default_flower_rl_s3.json
 """
 
 from __future__ import annotations
@@ -71,6 +78,43 @@ def compare(groups: list[tuple[str, list]]) -> list[dict]:
     return [group_row(name, [s for _, s in runs]) for name, runs in loaded]
 
 
+def chain_scores(path, summary: dict) -> dict[int, int]:
+    """{chain id: score} of one evaluation; older files (before per-chain scores were written) hold none."""
+    if "chain_scores" not in summary or "chain_ids" not in summary:
+        raise ValueError(f"{path} holds no per-chain scores (evaluate.py wrote them from session 12 on); "
+                         f"evaluate the model again to compare it chain by chain")
+    return dict(zip(summary["chain_ids"], summary["chain_scores"]))
+
+
+def paired_difference(path_a, path_b) -> dict:
+    """Avg. Len. of A minus B over the chains both ran, with the paired and the unpaired standard error."""
+    summaries = [load_summary(path) for path in (path_a, path_b)]
+    scores_a, scores_b = (chain_scores(p, s) for p, s in zip((path_a, path_b), summaries))
+    if scores_a.keys() != scores_b.keys():
+        raise ValueError(f"{path_a} and {path_b} ran different chains ({len(scores_a)} and {len(scores_b)}, "
+                         f"{len(scores_a.keys() & scores_b.keys())} in common): a paired comparison needs the same")
+    ids = sorted(scores_a)
+    a = np.array([scores_a[i] for i in ids], dtype=float)
+    b = np.array([scores_b[i] for i in ids], dtype=float)
+    difference = a - b
+    paired = float(difference.std(ddof=1) / math.sqrt(len(ids))) if len(ids) > 1 else float("nan")
+    unpaired = math.hypot(*(avg_len_standard_error(s) for s in summaries))
+    return dict(a=str(path_a), b=str(path_b), n_chains=len(ids), avg_len_a=float(a.mean()),
+                avg_len_b=float(b.mean()), difference=float(difference.mean()), paired_standard_error=paired,
+                unpaired_standard_error=unpaired, chains_a_better=int((difference > 0).sum()),
+                chains_b_better=int((difference < 0).sum()))
+
+
+PAIR_HEADERS = ["A", "B", "chains", "Avg. Len. A", "Avg. Len. B", "A − B", "paired s.e.", "unpaired s.e.",
+                "chains A > B", "chains B > A"]
+
+
+def _pair_cells(row: dict) -> list[str]:
+    return [Path(row["a"]).name, Path(row["b"]).name, str(row["n_chains"]), f"{row['avg_len_a']:.3f}",
+            f"{row['avg_len_b']:.3f}", f"{row['difference']:+.3f}", f"{row['paired_standard_error']:.3f}",
+            f"{row['unpaired_standard_error']:.3f}", str(row["chains_a_better"]), str(row["chains_b_better"])]
+
+
 def _cells(row: dict) -> list[str]:
     spread = f" ± {row['avg_len_std']:.3f}" if row["runs"] > 1 else ""
     each = ", ".join(f"{x:.3f}" for x in row["avg_lens"])
@@ -91,20 +135,43 @@ def rich_table(rows: list[dict]) -> Table:
     return table
 
 
-def markdown_table(rows: list[dict]) -> str:
-    lines = ["| policy | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-    lines += ["| " + " | ".join([row["name"], *_cells(row)]) + " |" for row in rows]
+def pair_table(rows: list[dict]) -> Table:
+    table = Table(title="Two runs chain by chain")
+    for header in PAIR_HEADERS:
+        table.add_column(header, justify="left" if header in ("A", "B") else "right",
+                         style="bold" if header == "A − B" else None)
+    for row in rows:
+        table.add_row(*_pair_cells(row))
+    return table
+
+
+def _markdown(headers: list[str], cell_rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|---" * len(headers) + "|"]
+    lines += ["| " + " | ".join(cells) + " |" for cells in cell_rows]
     return "\n".join(lines)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    return _markdown(["policy", *HEADERS], [[row["name"], *_cells(row)] for row in rows])
+
+
+def pair_markdown_table(rows: list[dict]) -> str:
+    return _markdown(PAIR_HEADERS, [_pair_cells(row) for row in rows])
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    parser.add_argument("--group", nargs="+", action="append", required=True, metavar=("NAME", "JSON"),
+    parser.add_argument("--group", nargs="+", action="append", default=[], metavar=("NAME", "JSON"),
                         help="a row: its name, then one evaluate.py --json file per seed")
+    parser.add_argument("--pair", nargs=2, action="append", default=[], type=Path, metavar=("A", "B"),
+                        help="two evaluate.py --json files of the same chains, compared chain by chain")
     parser.add_argument("--markdown", action="store_true", help="print a Markdown table (for the README)")
-    parser.add_argument("--json", type=Path, default=None, help="write the rows here")
+    parser.add_argument("--json", type=Path, default=None,
+                        help='write the rows here (with --pair: {"groups": rows, "pairs": pairs})')
     args = parser.parse_args(argv)
+    if not args.group and not args.pair:
+        parser.error("give at least one --group NAME JSON... or --pair A B")
     for group in args.group:
         if len(group) < 2:
             parser.error(f"--group {group[0]}: give the name, then at least one evaluation JSON")
@@ -114,15 +181,21 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        rows = compare([(group[0], group[1:]) for group in args.group])
+        rows = compare([(group[0], group[1:]) for group in args.group]) if args.group else []
+        pairs = [paired_difference(a, b) for a, b in args.pair]
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    Console().print(rich_table(rows))
+    console = Console()
+    if rows:
+        console.print(rich_table(rows))
+    if pairs:
+        console.print(pair_table(pairs))
     if args.markdown:
-        print(markdown_table(rows))
+        tables = ([markdown_table(rows)] if rows else []) + ([pair_markdown_table(pairs)] if pairs else [])
+        print("\n\n".join(tables))
     if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=2))
+        args.json.write_text(json.dumps(rows if not pairs else {"groups": rows, "pairs": pairs}, indent=2))
     return 0
 
 

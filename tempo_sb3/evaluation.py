@@ -155,7 +155,9 @@ def _run_indexed(item: tuple[int, int]) -> tuple[int, ChainResult]:
 
 
 def summarize(results: Sequence[ChainResult]) -> dict:
-    """``avg_len``, ``sr`` (SR1-SR5) and ``per_task`` (``success_rate`` and ``count`` over attempts)."""
+    """``avg_len``, ``sr`` (SR1-SR5), ``per_task`` (``success_rate`` and ``count`` over attempts), and each
+    chain's score by chain id (``chain_ids``, ``chain_scores``): two runs on the same chains can then be compared
+    chain by chain (``tempo_sb3.compare --pair``)."""
     if not results:
         raise ValueError("no chain results to summarize")
     scores = np.array([r.successes for r in results])
@@ -168,7 +170,8 @@ def summarize(results: Sequence[ChainResult]) -> dict:
     per_task = {t: {"success_rate": wins[t] / attempts[t], "count": attempts[t]} for t in sorted(attempts)}
     unsupported = Counter(r.unsupported for r in results if r.unsupported is not None)
     return {"n_chains": len(results), "avg_len": float(scores.mean()), "sr": sr, "per_task": per_task,
-            "unsupported": dict(sorted(unsupported.items()))}
+            "unsupported": dict(sorted(unsupported.items())),
+            "chain_ids": [int(r.chain_id) for r in results], "chain_scores": scores.astype(int).tolist()}
 
 
 def results_table(summary: dict, title: str = "CALVIN long-horizon evaluation") -> Table:

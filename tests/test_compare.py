@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tempo_sb3.compare import avg_len_standard_error, compare, main, markdown_table
+from tempo_sb3.compare import avg_len_standard_error, compare, main, markdown_table, paired_difference
 from tempo_sb3.evaluation import ChainResult, summarize
 
 
@@ -61,3 +61,40 @@ def test_cli_writes_the_rows(tmp_path):
     assert json.loads(out.read_text())[0]["avg_len"] == 0.5
     with pytest.raises(SystemExit):
         main(["--group", "lonely"])
+
+
+def test_a_pair_is_compared_chain_by_chain(tmp_path):
+    a = evaluation_file(tmp_path, "a", [1, 2, 0, 3, 1, 0])
+    b = evaluation_file(tmp_path, "b", [0, 2, 0, 2, 1, 0])  # A wins two chains by one each
+    row = paired_difference(a, b)
+    assert row["difference"] == pytest.approx(2 / 6)
+    differences = np.array([1, 0, 0, 1, 0, 0])
+    assert row["paired_standard_error"] == pytest.approx(differences.std(ddof=1) / np.sqrt(6))
+    assert row["paired_standard_error"] < row["unpaired_standard_error"]  # the chains' own difficulty cancels
+    assert (row["chains_a_better"], row["chains_b_better"]) == (2, 0)
+
+
+def test_chains_are_matched_by_id_not_by_position(tmp_path):
+    a = evaluation_file(tmp_path, "a", [5, 0, 0])
+    summary = json.loads(a.read_text())
+    summary["chain_ids"], summary["chain_scores"] = [2, 1, 0], [0, 0, 5]  # the same runs, listed backwards
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps(summary))
+    assert paired_difference(a, b)["difference"] == 0.0
+
+
+def test_a_pair_needs_per_chain_scores_and_the_same_chains(tmp_path, capsys):
+    a = evaluation_file(tmp_path, "a", [0, 1, 2])
+    shorter = evaluation_file(tmp_path, "shorter", [0, 1])
+    with pytest.raises(ValueError, match="ran different chains"):
+        paired_difference(a, shorter)
+    old = json.loads(a.read_text())
+    del old["chain_scores"], old["chain_ids"]
+    old_path = tmp_path / "old.json"
+    old_path.write_text(json.dumps(old))
+    assert main(["--pair", str(a), str(old_path)]) == 2
+    assert "holds no per-chain scores" in capsys.readouterr().err
+    assert main(["--pair", str(a), str(a), "--markdown"]) == 0
+    assert "| a.json | a.json | 3 | 1.000 | 1.000 | +0.000 | 0.000 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([])

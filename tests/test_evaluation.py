@@ -22,6 +22,8 @@ def test_sr_and_avg_len_on_hand_made_results():
     assert summary["per_task"]["open_drawer"] == {"success_rate": 6 / 8, "count": 8}
     assert summary["per_task"]["turn_on_led"] == {"success_rate": 5 / 6, "count": 6}
     assert summary["per_task"]["stack_block"] == {"success_rate": 2 / 3, "count": 3}
+    # Each chain's own score, by id, for chain-by-chain comparisons.
+    assert summary["chain_ids"] == list(range(8)) and summary["chain_scores"] == [0, 1, 2, 5, 5, 3, 0, 4]
 
 
 def test_comparison_table_has_one_row_per_policy():
