@@ -104,7 +104,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--action-chunk", type=int, default=None,
                         help="control steps per policy action (1: 7-D env); default 10 for random, 1 for expert")
     parser.add_argument("--workers", type=int, default=1, help="processes to split the chains over")
-    parser.add_argument("--json", type=Path, default=None, help="write avg_len, sr, per_task and each chain's score here")
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write avg_len, sr, per_task and each chain's score here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.policy is None:

@@ -81,7 +81,7 @@ def compare(groups: list[tuple[str, list]]) -> list[dict]:
 def chain_scores(path, summary: dict) -> dict[int, int]:
     """{chain id: score} of one evaluation; older files (before per-chain scores were written) hold none."""
     if "chain_scores" not in summary or "chain_ids" not in summary:
-        raise ValueError(f"{path} holds no per-chain scores (evaluate.py wrote them from session 12 on); "
+        raise ValueError(f"{path} holds no per-chain scores (it was written before evaluate.py kept them); "
                          f"evaluate the model again to compare it chain by chain")
     return dict(zip(summary["chain_ids"], summary["chain_scores"]))
 
