@@ -181,7 +181,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        rows = compare([(group[0], group[1:]) for group in args.group]) if args.group else []
+        rows = compare([(group[0], group[1:]) for group in args.group])
         pairs = [paired_difference(a, b) for a, b in args.pair]
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
