@@ -31,7 +31,7 @@ import envs  # noqa: F401  (registers the env ids)
 from envs.checks import positive_int, require
 from evaluate import make_env, make_policy
 from tempo_sb3 import TEMPO
-from tempo_sb3.evaluation import comparison_table, run_chains_parallel, summarize
+from envs.evaluation import comparison_table, run_chains_parallel, summarize
 from train import ZOO_KEYS, check_config
 
 ROOT = Path(__file__).resolve().parent
@@ -59,10 +59,11 @@ def post_train(sft: Path, out: Path, timesteps: int, seed: int, conf_file: Path)
 
 
 def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
-    from tempo_sb3.evaluation import load_model, model_env_settings
+    from envs.evaluation import env_settings
+    from tempo_sb3.policies import load_model
 
     policy = load_model(path)
-    settings = model_env_settings(policy)
+    settings = env_settings(policy)
     env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
                                     settings.get("resolutions"), "eval", settings.get("action_history", 0))
     policy_factory = functools.partial(make_policy, "model", seed, model=policy)  # pickles to workers (~1 MB)

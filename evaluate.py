@@ -9,7 +9,7 @@
     python evaluate.py --env BlockSlide-v0 --model runs/sft_state_blockslide/policy.pt --trials 100
 
 The real-robot replicas (``--env BlockSlide-v0`` / ``CarRetrieval-v0``) are single-task: ``--trials N`` episodes
-reset with seeds ``--first-seed``, ``--first-seed`` + 1, ..., scored as the success rate (tempo_sb3/trials.py).
+reset with seeds ``--first-seed``, ``--first-seed`` + 1, ..., scored as the success rate (envs/trials.py).
 
 Policies: a saved VLAPolicy (``--model PATH``: its observation space picks the env's cameras and resolutions, its
 action space the chunk size; deterministic flow unless ``--stochastic``), ``random`` (uniform actions, seeded per
@@ -33,7 +33,7 @@ from rich.console import Console
 import envs
 from envs.checks import positive_int, require
 from envs.experts.motion import REFERENCES
-from tempo_sb3.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
+from envs.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 
 POLICIES = ("random", "expert", "model")
 # the expert reads privileged state, never the cameras
@@ -70,11 +70,13 @@ def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: d
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
                 expert_reference: str | None = None):
-    """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.evaluation.load_model``)."""
+    """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.policies.load_model``)."""
     if name == "model":
-        from tempo_sb3.evaluation import ModelPolicy
+        from envs.evaluation import ChunkPolicy
+        from tempo_sb3.policies import load_model
 
-        return ModelPolicy(model, env, seed=seed, deterministic=deterministic)
+        label = str(model) if isinstance(model, (str, Path)) else "the policy"
+        return ChunkPolicy(load_model(model), env, seed=seed, deterministic=deterministic, name=label)
     if name == "expert":
         return ExpertPolicy(env, expert_reference)
     return RandomPolicy(env.action_space, seed=seed, per_chain=True)
@@ -114,13 +116,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--model PATH and --policy model go together")
     args.loaded_model = None
     if args.model is not None:
-        from tempo_sb3.evaluation import load_model, model_env_settings
+        from envs.evaluation import env_settings
+        from tempo_sb3.policies import load_model
 
         try:
             args.loaded_model = load_model(args.model)  # loaded once: read here, run by an in-process evaluation
         except ValueError as error:
             parser.error(str(error))
-        settings = model_env_settings(args.loaded_model)
+        settings = env_settings(args.loaded_model)
         for name, value in settings.items():
             given = getattr(args, name, None)
             if given is not None and given != value:
@@ -153,7 +156,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def evaluate_trials(args, chunk: int | None) -> int:
     """The real-robot replicas: one env, ``--trials`` seeded episodes, a success table."""
-    from tempo_sb3.trials import run_trials, summarize_trials, trials_table
+    from envs.trials import run_trials, summarize_trials, trials_table
 
     env = gym.make(args.env, obs_mode=args.obs_mode, action_chunk=chunk, **(getattr(args, "resolutions", None) or {}))
     try:

@@ -54,11 +54,13 @@ def accepted_keys(algo: str) -> set:
     """rl-zoo3's own YAML keys and the algorithm's constructor arguments."""
     import inspect
 
-    from tempo_sb3.tempo import LatentCollector
+    from tempo_sb3.collector import LatentCollector
+    from tempo_sb3.recipe import SWITCHES
 
-    accepted = set(ZOO_KEYS)
+    accepted = set(ZOO_KEYS) | set(SWITCHES)
     for klass in (rl_algorithms()[algo], LatentCollector):
-        accepted |= set(inspect.signature(klass.__init__).parameters) - {"self", "policy", "env", "kwargs"}
+        accepted |= set(inspect.signature(klass.__init__).parameters) - {"self", "policy", "env", "kwargs",
+                                                                          "recipe_switches"}
     return accepted
 
 

@@ -23,7 +23,7 @@ from envs.robot import Panda
 from envs.scene import SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
 from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
-from envs.tasks import is_task_success, validate_tasks
+from envs.tasks import CALVIN_TASKS, is_task_success, validate_tasks
 
 EP_LEN = 360  # control steps per subtask (12 s at 30 Hz), CALVIN's EP_LEN
 N_EVAL_CHAINS = 1000
@@ -46,6 +46,7 @@ def _choice(name: str, value, allowed) -> str:
 
 class CalvinReplicaEnv(ReplicaEnv):
     reset_options, ep_len = RESET_OPTIONS, EP_LEN
+    tasks = CALVIN_TASKS  # the 34 subtasks, in CALVIN's task-file order
 
     def __init__(
         self,

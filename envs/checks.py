@@ -1,4 +1,5 @@
-"""Argument checks shared by ``envs`` and ``tempo_sb3``: a ValueError that names the argument and its value."""
+"""The benchmark's argument checks, and ``require`` for the command-line tools: a ValueError (or argparse error) that
+names the argument and its value."""
 
 from __future__ import annotations
 

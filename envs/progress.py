@@ -1,4 +1,4 @@
-"""The progress bar shared by ``envs`` and ``tempo_sb3``: rich's, plus plain lines when nobody watches a terminal.
+"""The benchmark's progress bar (recorder, evaluation, trials): rich's, plus plain lines when nobody watches a terminal.
 
 rich draws nothing until a bar stops when its output is not a terminal (a queued job writing to a log file, CI),
 so an hour-long recording or evaluation would be silent until its end. ``LoggedProgress`` then prints one plain

@@ -265,6 +265,7 @@ class RealWorldEnv(ReplicaEnv):
     def __init__(self, task: str = "block_slide", obs_mode: str = "rgb", static_resolution: int = 64,
                  gripper_resolution: int = 64, render_mode: str | None = None):
         self.task = _choice("task", task, TASKS)
+        self.tasks = (self.task,)  # single-task: every step is this task's
         self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
         self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
         static_resolution = check_resolution("static_resolution", static_resolution)

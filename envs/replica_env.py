@@ -4,6 +4,10 @@ render and close on one PyBullet client, and the action check the chunk env (env
 A subclass provides ``control_step(action) -> success`` (one 30 Hz step), ``_transition(success, render)`` (the
 step's return), ``render_static()`` (the third-person picture), ``obs_mode``, ``p`` (its PyBullet client),
 ``_steps`` (control steps so far) and ``ep_len``.
+
+What it offers a learning library (docs/design.md, "5. The library and an env"): ``tasks``, the names of the tasks it
+poses (the ``info["task"]`` of its steps; a post-training ``task_set`` is checked against them), and
+``embed_instruction(text)``, the language embedding its ``lang`` observation holds (to embed recorded instructions).
 """
 
 from __future__ import annotations
@@ -11,11 +15,19 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from envs.language import embed_instruction
+
 
 class ReplicaEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
     ep_len: int  # control steps before an instruction is truncated
+    tasks: tuple[str, ...] = ()  # the tasks this env poses, as its steps' info["task"] names them
+
+    @staticmethod
+    def embed_instruction(text: str) -> np.ndarray:
+        """The embedding of ``text`` as ``obs["lang"]`` holds it for an instruction (all-MiniLM-L6-v2, cached)."""
+        return embed_instruction(text)
 
     def step(self, action):
         action = self._check_action(action, self.action_space.shape)

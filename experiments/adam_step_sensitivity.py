@@ -7,7 +7,7 @@
 Each run copies the SFT policy and takes ``--steps`` Adam steps on the expert along one steady direction (lower the
 TCP: the loss is the mean z entry of the deterministic chunk), as an actor update does when the critic's gradient
 points the same way batch after batch. It prints the mean absolute change of each of the 7 chunk entries over
-observations of the recording, and the success over trials 0 .. ``--trials`` - 1 (``tempo_sb3.trials``).
+observations of the recording, and the success over trials 0 .. ``--trials`` - 1 (``envs.trials``).
 Adam's step is about ``lr`` per parameter whatever the gradient's size, so a steady direction moves every
 parameter together; the question is how much that moves the output of a relative-action policy.
 """
@@ -25,9 +25,10 @@ from rich.console import Console
 from rich.table import Table
 
 import envs  # noqa: F401  (registers the ids)
-from tempo_sb3.evaluation import ModelPolicy, load_model
+from envs.evaluation import ChunkPolicy
+from tempo_sb3.policies import load_model
 from tempo_sb3.sft import DemoDataset
-from tempo_sb3.trials import run_trials, summarize_trials
+from envs.trials import run_trials, summarize_trials
 
 
 def nudged(policy, obs: dict, lr: float, steps: int):
@@ -66,7 +67,7 @@ def main(argv=None) -> int:
     table = Table(title=f"{args.steps} Adam steps on the expert toward a lower TCP, {args.env}")
     for column in ("lr", "mean |change| of the 7 chunk entries", f"success of {args.trials}"):
         table.add_column(column)
-    runner = ModelPolicy(base, env)
+    runner = ChunkPolicy(base, env)
     base_success = summarize_trials(run_trials(env, runner, range(args.trials), progress=False))["summed_reward"]
     table.add_row("0 (the SFT policy)", "0", str(base_success))
     for lr in args.lr:

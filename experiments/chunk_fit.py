@@ -24,8 +24,8 @@ import torch as th
 from rich.console import Console
 from rich.table import Table
 
-from tempo_sb3.evaluation import load_model
-from tempo_sb3.scoring_frames import frame_parser, parse_frame_args, scoring_frames
+from tempo_sb3.policies import load_model
+from analysis.scoring_frames import frame_parser, parse_frame_args, scoring_frames
 
 BATCH = 32
 

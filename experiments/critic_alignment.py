@@ -35,7 +35,7 @@ from rich.console import Console
 from rich.table import Table
 
 from envs.checks import non_negative_int, require
-from tempo_sb3.scoring_frames import frame_parser, parse_frame_args, scoring_frames
+from analysis.scoring_frames import frame_parser, parse_frame_args, scoring_frames
 
 BATCH = 64
 

@@ -3,7 +3,9 @@
     D_S = (h, z, r, h', d)        eq. (3): observation h, action z
     D_A = (h, z, a, r, h', d)     eq. (8): observation h, action (z, a) concatenated
 
-Both are filled from the same transition at the same index (``add_transition``), so their h, z, r, h', d agree.
+What a buffer stores as its "action" is declared by its loop's view (``TD3Loop.stores``: ("z",), ("z", "a") or
+("a",)); ``layout_size``, ``add_transition`` and ``sample_batch`` read that declaration and nothing else. All buffers
+are filled from the same transition at the same index (``add_transition``), so their h, z, r, h', d agree.
 ``d`` is 1 at every instruction boundary: the paper stops bootstrapping at each one, time-outs included (§III-B).
 Since h' is then never read where an episode ends, the buffers use SB3's ``optimize_memory_usage`` (h' of
 transition t is h of t+1), which halves their size. With ``n_steps`` > 1 they are SB3's ``NStepReplayBuffer``s
@@ -33,27 +35,34 @@ def latent_buffer(size: int, h_shape: tuple, action_dim: int, device="cpu", opti
                         optimize_memory_usage=optimize_memory, handle_timeout_termination=not optimize_memory)
 
 
-def add_transition(buffers: dict, h, z, a, reward, next_h, done, infos) -> None:
-    """Add one transition (batch of one env) to each buffer, in the layout that buffer holds."""
-    layouts = {"semantic": lambda: z.reshape(1, -1), "joint": lambda: a.reshape(1, -1),
-               "action": lambda: np.concatenate([z.reshape(1, -1), a.reshape(1, -1)], 1)}
-    for name, buffer in buffers.items():  # only the layouts this algorithm's buffers hold are built
-        buffer.add(h, next_h, layouts[name](), reward, done, infos)
+def layout_size(stores: tuple[str, ...], z_shape: tuple, a_shape: tuple) -> int:
+    """The flat size of what a view stores: z, then a, each flattened."""
+    sizes = {"z": int(np.prod(z_shape)), "a": int(np.prod(a_shape))}
+    return sum(sizes[part] for part in stores)
 
 
-def sample_batch(buffer: ReplayBuffer, name: str, batch_size: int, z_shape: tuple, a_shape: tuple) -> Batch:
-    """A minibatch as the loops read it: tokens back to (B, N, D), z and a split from the stored action."""
+def add_transition(buffers: dict, layouts: dict, h, z, a, reward, next_h, done, infos) -> None:
+    """Add one transition (batch of one env) to each buffer, in the layout its view stores (``layouts[name]``)."""
+    parts = {"z": z.reshape(1, -1), "a": a.reshape(1, -1)}
+    for name, buffer in buffers.items():
+        stored = [parts[part] for part in layouts[name]]
+        buffer.add(h, next_h, stored[0] if len(stored) == 1 else np.concatenate(stored, 1), reward, done, infos)
+
+
+def sample_batch(buffer: ReplayBuffer, stores: tuple[str, ...], batch_size: int, z_shape: tuple,
+                 a_shape: tuple) -> Batch:
+    """A minibatch as the loops read it: tokens back to (B, N, D), z and a split from the stored action (a part the
+    view does not store is an empty (B, 0) tensor)."""
     s = buffer.sample(batch_size)
     b = s.observations.shape[0]
-    z_size = int(np.prod(z_shape))
-    if name == "semantic":
-        z, a = s.actions.view(b, *z_shape), th.empty(b, 0)
-    elif name == "action":
-        z, a = s.actions[:, :z_size].view(b, *z_shape), s.actions[:, z_size:].view(b, *a_shape)
-    else:
-        z, a = th.empty(b, 0), s.actions.view(b, *a_shape)
-    return Batch(h=s.observations, z=z, a=a, reward=s.rewards, next_h=s.next_observations, done=s.dones,
-                 discount=s.discounts)
+    shapes = {"z": tuple(z_shape), "a": tuple(a_shape)}
+    parts, start = {"z": th.empty(b, 0), "a": th.empty(b, 0)}, 0
+    for part in stores:
+        size = int(np.prod(shapes[part]))
+        parts[part] = s.actions[:, start:start + size].view(b, *shapes[part])
+        start += size
+    return Batch(h=s.observations, z=parts["z"], a=parts["a"], reward=s.rewards, next_h=s.next_observations,
+                 done=s.dones, discount=s.discounts)
 
 
 def bytes_per_transition(buffer: ReplayBuffer) -> float:

@@ -1,11 +1,11 @@
-"""Demonstrations mixed into replay (design.md §3b, an extension of the paper): recorded expert segments as the
-chunk-level transitions the loops learn from, kept in buffers of their own and mixed into every minibatch.
+"""Demonstrations mixed into replay (docs/design.md, "3b. Extensions beyond the paper"): recorded expert segments as
+the chunk-level transitions the loops learn from, kept in buffers of their own and mixed into every minibatch.
 
-Each successful segment of a recording (``envs.demos``) is cut into consecutive chunks from its first frame, as
+Each successful segment of a recording (tempo_sb3/recordings.py reads it) is cut into consecutive chunks from its first frame, as
 the chunk env would have executed them. The chunk that holds the segment's last action ends it: reward 1 and
 d = 1 (the oracle fired there). The others have r = 0, d = 0 and h' = h of the next chunk's first frame; a last
 chunk shorter than ``chunk`` is padded with "hold still", as SFT pads it. The observation carries the embedding of
-the segment's own instruction.
+the segment's own instruction, made by the env's own ``embed_instruction``.
 
 h comes from the frozen backbone, once. A demonstration has no z of its own. By default z is the pretrained
 projection's: the semantic loop sees the projection's own choice, and the action loop learns the demonstrated
@@ -22,14 +22,16 @@ import numpy as np
 import torch as th
 
 from tempo_sb3.buffers import add_transition, latent_buffer
+from tempo_sb3.recordings import iter_segments
 
 
-def demo_chunks(directories: Sequence[str | Path], chunk: int, keys: Sequence[str]) -> dict:
-    """Chunk transitions of every successful segment: ``obs`` / ``next_obs`` (dicts of arrays over ``keys``, with
-    ``lang``), ``actions`` (M, chunk, 7), ``rewards`` and ``dones`` (M,)."""
-    from envs.demos import iter_segments
-    from envs.language import embed_instruction
-
+def demo_chunks(directories: Sequence[str | Path], chunk: int, keys: Sequence[str],
+                embed: Callable[[str], np.ndarray] | None = None) -> dict:
+    """Chunk transitions of every successful segment: ``obs`` / ``next_obs`` (dicts of arrays over ``keys``; a
+    ``lang`` key is the segment instruction's ``embed(text)``), ``actions`` (M, chunk, 7), ``rewards`` and
+    ``dones`` (M,)."""
+    if "lang" in keys and embed is None:
+        raise ValueError("demonstrations for a policy that reads 'lang' need an instruction embedder")
     frame_keys = [k for k in keys if k != "lang"]
     obs, next_obs = {k: [] for k in keys}, {k: [] for k in keys}
     actions, rewards = [], []
@@ -44,11 +46,11 @@ def demo_chunks(directories: Sequence[str | Path], chunk: int, keys: Sequence[st
             padded = np.concatenate([seg["rel_actions"], np.tile(hold, (chunk, 1))])
             actions.append(np.stack([padded[s:s + chunk] for s in starts]))
             rewards.append((starts + chunk >= n).astype(np.float32))
-            lang = np.tile(embed_instruction(seg["instruction"]), (len(starts), 1))
             for key in frame_keys:
                 obs[key].append(seg[key][starts])
                 next_obs[key].append(seg[key][nexts])
             if "lang" in keys:
+                lang = np.tile(embed(seg["instruction"]), (len(starts), 1))
                 obs["lang"].append(lang)
                 next_obs["lang"].append(lang)
     if not actions:
@@ -90,15 +92,16 @@ def invert_expert(expert, z: th.Tensor, actions: th.Tensor, steps: int, lr: floa
 
 @th.no_grad()
 def demo_buffers(policy, latents: Callable[[th.Tensor, th.Tensor], th.Tensor], directories: Sequence[str | Path],
-                 names: Sequence[str], layout_sizes: dict, n_steps: int = 1, gamma: float = 0.99,
-                 batch: int = 1024) -> dict:
-    """One buffer per loop (``names``), each holding every demonstration chunk in that loop's layout, in segment
-    order (so n-step returns of ``n_steps`` run along a segment); z = ``latents(h, chunks)``."""
-    data = demo_chunks(directories, int(policy.action_space.shape[0]), list(policy.observation_space.spaces))
+                 layouts: dict, layout_sizes: dict, embed: Callable[[str], np.ndarray] | None = None,
+                 n_steps: int = 1, gamma: float = 0.99, batch: int = 1024) -> dict:
+    """One buffer per loop (the keys of ``layouts``: loop name -> what its view stores), each holding every
+    demonstration chunk in that layout, in segment order (so n-step returns of ``n_steps`` run along a segment);
+    z = ``latents(h, chunks)``; ``embed``: the env's instruction embedder."""
+    data = demo_chunks(directories, int(policy.action_space.shape[0]), list(policy.observation_space.spaces), embed)
     m = len(data["rewards"])
     h_shape = (policy.backbone.n_tokens, policy.backbone.token_dim)
     buffers = {name: latent_buffer(m, h_shape, layout_sizes[name], optimize_memory=False, n_steps=n_steps,
-                                   gamma=gamma) for name in names}
+                                   gamma=gamma) for name in layouts}
     infos = [{}]
     for start in range(0, m, batch):
         part = slice(start, start + batch)
@@ -106,7 +109,7 @@ def demo_buffers(policy, latents: Callable[[th.Tensor, th.Tensor], th.Tensor], d
                      for d in (data["obs"], data["next_obs"]))
         z = latents(h, th.as_tensor(data["actions"][part]))
         for i in range(h.shape[0]):
-            add_transition(buffers, h[i:i + 1].numpy(), z[i:i + 1].numpy(), data["actions"][part][i:i + 1],
+            add_transition(buffers, layouts, h[i:i + 1].numpy(), z[i:i + 1].numpy(), data["actions"][part][i:i + 1],
                            data["rewards"][part][i:i + 1], next_h[i:i + 1].numpy(), data["dones"][part][i:i + 1],
                            infos)
     return buffers

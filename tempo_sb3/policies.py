@@ -8,12 +8,14 @@ The action space is the chunk env's (chunk, 7) box. ``predict(obs, deterministic
 deterministic flow (fixed initial noise); ``deterministic=False`` draws fresh noise. A user's own VLA plugs in by
 passing its three modules (classes, or instances) with the same interfaces: ``backbone(obs) -> (B, N, D)`` with
 ``n_tokens`` / ``token_dim``; ``projection(h) -> (B, N, latent_dim)``; ``expert.act(z, deterministic)`` ->
-(B, chunk, action_dim) and ``expert.flow_loss(z, actions)``. Save / load are SB3's ``BasePolicy.save`` / ``load``.
+(B, chunk, action_dim) and ``expert.flow_loss(z, actions)``. Save / load are SB3's ``BasePolicy.save`` / ``load``;
+``load_model`` reads either a saved policy or the policy inside a saved TEMPO / FlowerRL model.
 """
 
 from __future__ import annotations
 
 import inspect
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,3 +131,25 @@ class VLAPolicy(BasePolicy):
                     expert=self.expert_spec, expert_kwargs=self.expert_kwargs, latent_dim=self.latent_dim,
                     optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
         return data
+
+
+def load_model(path) -> VLAPolicy:
+    """The VLAPolicy of a saved policy (``VLAPolicy.save``, e.g. SFT's policy.pt) or of a saved TEMPO / FlowerRL
+    model (``model.save``, a .zip), with a clear error for a missing or foreign file. A VLAPolicy already loaded
+    is returned as it is, so a caller that loaded one once can hand it on."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    if isinstance(path, VLAPolicy):
+        return path
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"model file {path} does not exist")
+    try:
+        if path.suffix == ".zip":
+            data, params, _ = load_from_zip_file(path, device="cpu")
+            policy = VLAPolicy(data["observation_space"], data["action_space"], None, **data["policy_kwargs"])
+            policy.load_state_dict(params["policy"])
+            return policy
+        return VLAPolicy.load(str(path), device="cpu")
+    except Exception as error:  # a truncated file, another class's checkpoint
+        raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error

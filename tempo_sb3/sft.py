@@ -27,10 +27,12 @@ import torch as th
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
-from envs.checks import positive_int
+from tempo_sb3.checks import positive_int
+from tempo_sb3.progress import LoggedProgress
+from tempo_sb3.recordings import is_recording, iter_segments, read_manifest
+
 from envs.chunk import PREVIOUS_ACTIONS, actions_before
 from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
-from envs.progress import LoggedProgress
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
@@ -104,11 +106,9 @@ def training_instructions(task: str, paraphrases: int | None = None) -> tuple[st
 
 def recording_env_id(directories: Sequence[str | Path]) -> str:
     """The env id whose spaces the recordings were made in (all folders must agree: one policy serves one env)."""
-    from envs.demos import read_manifest
-
     ids = set()
     for directory in directories:
-        if not (Path(directory) / "manifest.json").is_file():
+        if not is_recording(directory):
             raise ValueError(f"demonstration folder {directory} does not exist or has no manifest.json")
         config = read_manifest(directory)["config"]
         # CALVIN's scenes share one set of spaces; the real-robot recordings name their env
@@ -123,8 +123,6 @@ class DemoDataset:
 
     def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
                  paraphrases: int | None = None):
-        from envs.demos import iter_segments
-
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
         columns = {k: [] for k in keys + ([PREVIOUS_ACTIONS] if action_history else [])}
         shard, shard_end, before = None, 0, np.zeros((action_history, 7), np.float32)

@@ -1,29 +1,34 @@
 """One module-level TD3 learner (twin critics, targets, two optimizers, delayed actor), and the three "views" that
-make it TEMPO's semantic loop, TEMPO's action loop, or FlowerRL's single loop (design.md §2).
+make it TEMPO's semantic loop, TEMPO's action loop, or FlowerRL's single loop (docs/design.md, "2. One TD3
+learner, three views").
 
-A view says what the critic sees and what the actor is:
+A view says what the critic sees, what the actor is, and what its replay buffer stores besides (h, r, h', d):
 
-| view     | critic (s, a) | target (s', a~')                       | actor loss input         | trains |
-|----------|---------------|----------------------------------------|--------------------------|--------|
-| semantic | (h, z)        | (h', pi_bar^s(h'))                (4)  | h -> pi^s(h)        (7)  | theta  |
-| action   | (z, a)        | (pi_bar^s(h'), pi_bar^a(.))       (9)  | sg(pi^s(h)) -> pi^a (12) | phi    |
-| joint    | (h, a)        | (h', pi_bar^a(pi_bar^s(h')))           | h -> pi^a(pi^s(h))       | both   |
+| view     | critic (s, a) | target (s', a~')                       | actor loss input         | trains | stores |
+|----------|---------------|----------------------------------------|--------------------------|--------|--------|
+| semantic | (h, z)        | (h', pi_bar^s(h'))                (4)  | h -> pi^s(h)        (7)  | theta  | z      |
+| action   | (z, a)        | (pi_bar^s(h'), pi_bar^a(.))       (9)  | sg(pi^s(h)) -> pi^a (12) | phi    | z, a   |
+| joint    | (h, a)        | (h', pi_bar^a(pi_bar^s(h')))           | h -> pi^a(pi^s(h))       | both   | a      |
 
 ``TD3Loop.update(batch)`` is one critic update (eqs. 5-6 / 10-11) and, every ``policy_delay`` critic updates once
 the critic warm-up is over, one actor update (eqs. 7 / 12) and the polyak updates of the targets.
-Beyond the paper, each a switch (design.md §3b): critic targets clipped to the reward's range, a BC anchor that
-keeps the actor's output near the pretrained one (TD3+BC's normalised weighting), actor gradient-norm clipping.
+Beyond the paper, each a switch of the ``Recipe`` (tempo_sb3/recipe.py): a critic warm-up before the actor moves,
+critic targets clipped to the reward's range, a BC anchor that keeps the actor's output near the pretrained one
+(TD3+BC's normalised weighting), actor gradient-norm clipping, the actors' step size and Adam eps.
 """
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import torch as th
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 from torch.nn import functional as F
+
+from tempo_sb3.recipe import Recipe
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -75,18 +80,10 @@ class LoopConfig:
     tau: float = 0.005
     policy_delay: int = 2
     critic_lr: float = 3e-4
-    actor_lr: float = 3e-5
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
-    actor_warmup_steps: int = 0  # critic updates before the actor first moves (extension, design.md §3)
-    target_clip: tuple[float, float] | None = None  # clamp y to the reward's range (extension)
-    bc_alpha: float | None = None  # TD3+BC weighting toward the pretrained module's output (extension)
-    bc_q_floor: float = 1e-6  # lambda = bc_alpha / max(mean|Q|, floor): caps lambda while Q is still ~0 (extension)
-    actor_grad_clip: float | None = None  # actor gradient-norm clip, through the Euler steps (extension)
-    # Adam's eps for the actors (torch's 1e-8 by default). Much larger than sqrt(v), the step becomes lr / eps x the
-    # gradient (SGD-like): a tiny steady gradient then makes a tiny step, not a full lr-sized one (extension)
-    actor_adam_eps: float = 1e-8
     critic_hidden: tuple[int, ...] = (256, 256)
+    recipe: Recipe = field(default_factory=Recipe)  # the switches beyond the paper (tempo_sb3/recipe.py)
 
 
 class TD3Loop(nn.Module):
@@ -95,6 +92,8 @@ class TD3Loop(nn.Module):
     ``actor`` is the policy's module that this loop trains; it is not a submodule (it is saved with the policy),
     and its target copy is. ``reference`` is a frozen copy of the pretrained actor, for the BC anchor.
     """
+
+    stores: ClassVar[tuple[str, ...]] = ()  # what the view's buffer holds as its "action": ("z",), ("z", "a"), ("a",)
 
     def __init__(self, name: str, actor: nn.Module, state_dim: int, action_dim: int, config: LoopConfig,
                  trains: bool = True):
@@ -106,13 +105,18 @@ class TD3Loop(nn.Module):
         self.critic = TwinCritic(state_dim, action_dim, config.critic_hidden)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.critic_optimizer = th.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
-        self.actor_optimizer = th.optim.Adam(actor.parameters(), lr=config.actor_lr, eps=config.actor_adam_eps)
+        self.actor_optimizer = th.optim.Adam(actor.parameters(), lr=config.recipe.actor_lr,
+                                               eps=config.recipe.actor_adam_eps)
         self.register_buffer("critic_updates", th.zeros((), dtype=th.long))
         self.register_buffer("actor_updates", th.zeros((), dtype=th.long))
 
     @property
     def actor(self) -> nn.Module:
         return self._actor[0]
+
+    @property
+    def recipe(self) -> Recipe:
+        return self.config.recipe
 
     # --- what a view provides (overridden) -----------------------------------------------------------------
     def critic_input(self, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
@@ -133,8 +137,8 @@ class TD3Loop(nn.Module):
         with th.no_grad():
             next_q = th.min(*self.critic_target(*self.target_input(batch)))
             y = batch.reward + gamma * (1 - batch.done) * next_q
-            if self.config.target_clip is not None:
-                y = y.clamp(*self.config.target_clip)
+            if self.recipe.target_clip is not None:
+                y = y.clamp(*self.recipe.target_clip)
         return y
 
     def critic_loss(self, batch: Batch) -> th.Tensor:
@@ -148,8 +152,8 @@ class TD3Loop(nn.Module):
         state, output, reference = self.actor_input(batch)
         q = self.critic.q1_forward(state, output)
         loss, stats = -q.mean(), {"q_policy": q.mean().item()}
-        if self.config.bc_alpha is not None:
-            lam = self.config.bc_alpha / q.abs().mean().detach().clamp_min(self.config.bc_q_floor)
+        if self.recipe.bc_alpha is not None:
+            lam = self.recipe.bc_alpha / q.abs().mean().detach().clamp_min(self.recipe.bc_q_floor)
             bc = F.mse_loss(output, reference)
             loss = lam * loss + bc
             stats["bc_loss"] = bc.item()
@@ -159,9 +163,9 @@ class TD3Loop(nn.Module):
         loss, stats = self.actor_loss(batch)
         self.actor_optimizer.zero_grad()
         loss.backward()
-        if self.config.actor_grad_clip is not None:
+        if self.recipe.actor_grad_clip is not None:
             stats["actor_grad_norm"] = float(nn.utils.clip_grad_norm_(self.actor.parameters(),
-                                                                       self.config.actor_grad_clip))
+                                                                       self.recipe.actor_grad_clip))
         self.actor_optimizer.step()
         self.actor_updates += 1
         return {"actor_loss": loss.item(), **stats}
@@ -175,7 +179,7 @@ class TD3Loop(nn.Module):
         self.critic_updates += 1
         stats = {"critic_loss": loss.item()}
         if int(self.critic_updates) % self.config.policy_delay == 0:
-            warm = int(self.critic_updates) > self.config.actor_warmup_steps
+            warm = int(self.critic_updates) > self.recipe.actor_warmup_steps
             if self.trains and warm:
                 stats.update(self.actor_step(batch))
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.config.tau)
@@ -185,6 +189,8 @@ class TD3Loop(nn.Module):
 
 class SemanticLoop(TD3Loop):
     """Q^s(h, z) trains the projection theta (eqs. 3-7). Its actor target is pi_bar^s, shared with the action loop."""
+
+    stores = ("z",)  # D_S = (h, z, r, h', d), eq. (3)
 
     def __init__(self, projection: nn.Module, h_dim: int, z_dim: int, config: LoopConfig, trains: bool = True,
                  latent_noise: float = 0.05, latent_noise_clip: float = 0.1):
@@ -205,6 +211,8 @@ class SemanticLoop(TD3Loop):
 
 class ActionLoop(TD3Loop):
     """Q^a(z, a) trains the expert phi (eqs. 8-12); z is recomputed from h under stop-gradient for the actor."""
+
+    stores = ("z", "a")  # D_A = (h, z, a, r, h', d), eq. (8)
 
     def __init__(self, expert: nn.Module, projection: nn.Module, target_projection: nn.Module, z_dim: int,
                  a_dim: int, config: LoopConfig, trains: bool = True):
@@ -229,6 +237,8 @@ class ActionLoop(TD3Loop):
 
 class JointLoop(TD3Loop):
     """FlowerRL's single loop: Q(h, a), one actor pi^a(pi^s(.)) trained as a whole (theta and phi together)."""
+
+    stores = ("a",)  # D = (h, a, r, h', d)
 
     def __init__(self, composite: nn.Module, h_dim: int, a_dim: int, config: LoopConfig, trains: bool = True):
         super().__init__("joint", composite, h_dim, a_dim, config, trains)

@@ -1,4 +1,4 @@
-"""Seeds side by side (tempo_sb3/compare.py) on hand-made evaluation results."""
+"""Seeds side by side (analysis/compare.py) on hand-made evaluation results."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from tempo_sb3.compare import avg_len_standard_error, compare, main, markdown_table, paired_difference
-from tempo_sb3.evaluation import ChainResult, summarize
+from analysis.compare import avg_len_standard_error, compare, main, markdown_table, paired_difference
+from envs.evaluation import ChainResult, summarize
 
 
 def evaluation_file(tmp_path, name, scores):

@@ -6,7 +6,7 @@ import pytest
 import envs  # noqa: F401
 from rich.console import Console
 
-from tempo_sb3.evaluation import ChainResult, RandomPolicy, comparison_table, run_chains, summarize
+from envs.evaluation import ChainResult, RandomPolicy, comparison_table, run_chains, summarize
 
 TASKS = ("open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block")
 

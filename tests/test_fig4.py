@@ -1,4 +1,4 @@
-"""tempo_sb3.fig4: the seed band of evaluation rewards from EvalCallback files, and the PNGs it writes."""
+"""analysis.fig4: the seed band of evaluation rewards from EvalCallback files, and the PNGs it writes."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tempo_sb3 import fig4
+from analysis import fig4
 
 
 def write_run(folder, steps, successes, trials=20):

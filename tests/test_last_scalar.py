@@ -1,16 +1,16 @@
-"""experiments/last_scalar.py: the last value of a TensorBoard scalar, read back from files SB3's logger wrote."""
+"""analysis/last_scalar.py: the last value of a TensorBoard scalar, read back from files SB3's logger wrote."""
 
 from __future__ import annotations
 
 import pytest
 from stable_baselines3.common.logger import configure
 
-from conftest import load_experiment
+from analysis import last_scalar
 
 
 @pytest.fixture(scope="module")
 def script():
-    return load_experiment("last_scalar")
+    return last_scalar
 
 
 def write_run(folder, values):

@@ -1,9 +1,9 @@
-"""Training curves from Monitor files (tempo_sb3/plots.py)."""
+"""Training curves from Monitor files (analysis/plots.py)."""
 
 import numpy as np
 import pytest
 
-from tempo_sb3 import plots
+from analysis import plots
 
 
 def write_monitor(folder, rewards, lengths):

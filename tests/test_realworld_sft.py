@@ -16,7 +16,7 @@ from envs import realworld_demos
 from envs.realworld import INSTRUCTIONS
 from tempo_sb3 import VLAPolicy
 from tempo_sb3.sft import DemoDataset, SFTConfig, recording_env_id, train_sft
-from tempo_sb3.trials import summarize_trials
+from envs.trials import summarize_trials
 from tempo_sb3.vla.backbone import StateBackbone, scene_angle_layout
 
 

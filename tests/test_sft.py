@@ -10,7 +10,8 @@ import pytest
 import torch as th
 
 from envs import demos
-from tempo_sb3.evaluation import ModelPolicy
+from envs.evaluation import ChunkPolicy
+from tempo_sb3.policies import load_model
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
 
@@ -163,7 +164,7 @@ def test_evaluate_rejects_bad_models(evaluate_module, saved_policy, tmp_path, ca
         evaluate_module.parse_args(["--model", str(saved_policy), "--scene", "E"])
     rgb_env = evaluate_module.make_env("D", "rgb", 10, dict(static_resolution=32, gripper_resolution=32))
     with pytest.raises(ValueError, match="was built for observations"):
-        ModelPolicy(saved_policy, rgb_env)
+        ChunkPolicy(load_model(saved_policy), rgb_env)
 
 
 def test_evaluate_reads_the_model_file_once(evaluate_module, saved_policy, tmp_path, monkeypatch):
@@ -179,7 +180,8 @@ def test_a_loaded_policy_runs_like_its_file(evaluate_module, saved_policy):
     env = evaluate_module.make_env("D", "state", 10)
     try:
         obs, _ = env.reset(seed=3)
-        from_file, from_policy = ModelPolicy(saved_policy, env), ModelPolicy(VLAPolicy.load(str(saved_policy)), env)
+        from_file = evaluate_module.make_policy("model", 0, env, model=saved_policy)
+        from_policy = ChunkPolicy(VLAPolicy.load(str(saved_policy)), env)
         np.testing.assert_array_equal(from_file(obs), from_policy(obs))
     finally:
         env.close()
@@ -199,7 +201,7 @@ def test_dataset_history_is_the_actions_executed_before_each_frame_across_segmen
 
 def test_a_policy_with_action_history_trains_and_runs_under_evaluate(recording, tmp_path, evaluate_module,
                                                                     saved_policy):
-    from tempo_sb3.scoring_frames import scoring_frames
+    from analysis.scoring_frames import scoring_frames
 
     summary = train_sft(_config(recording, tmp_path / "run", steps=5, action_history=10), progress=False)
     policy = VLAPolicy.load(summary["policy"])

@@ -52,12 +52,12 @@ def filled(model, steps=40):
 def test_each_actor_step_moves_only_its_module(pretrained):
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
     parts = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
-    batch = sample_batch(model.buffers["semantic"], "semantic", 16, model.z_shape, model.a_shape)
+    batch = sample_batch(model.buffers["semantic"], model.semantic.stores, 16, model.z_shape, model.a_shape)
     model.semantic.actor_step(batch)
     assert changed(parts["projection"], model.policy.projection)
     assert not changed(parts["expert"], model.policy.expert) and not changed(parts["backbone"], model.policy.backbone)
     parts = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
-    batch = sample_batch(model.buffers["action"], "action", 16, model.z_shape, model.a_shape)
+    batch = sample_batch(model.buffers["action"], model.action.stores, 16, model.z_shape, model.a_shape)
     model.action.actor_step(batch)
     assert changed(parts["expert"], model.policy.expert)
     assert not changed(parts["projection"], model.policy.projection)
@@ -67,15 +67,15 @@ def test_each_actor_step_moves_only_its_module(pretrained):
 def test_bc_weight_is_alpha_over_mean_abs_q_floored(pretrained):
     """lambda = bc_alpha / max(mean|Q|, bc_q_floor): a huge floor leaves the BC term alone in the actor loss."""
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST))
-    batch = sample_batch(model.buffers["action"], "action", 16, model.z_shape, model.a_shape)
+    batch = sample_batch(model.buffers["action"], model.action.stores, 16, model.z_shape, model.a_shape)
     loop = model.action
     _, output, reference = loop.actor_input(batch)
     q = loop.critic.q1_forward(loop.actor_input(batch)[0], output).detach()
     bc = th.nn.functional.mse_loss(output, reference).item()
     for floor in (1e-6, 1.0, 1e9):
-        loop.config.bc_q_floor = floor
+        loop.config.recipe = dataclasses.replace(loop.recipe, bc_q_floor=floor)
         loss, stats = loop.actor_loss(batch)
-        lam = loop.config.bc_alpha / max(q.abs().mean().item(), floor)
+        lam = loop.recipe.bc_alpha / max(q.abs().mean().item(), floor)
         assert loss.item() == pytest.approx(-lam * q.mean().item() + bc, rel=1e-4, abs=1e-9)
     assert loss.item() == pytest.approx(stats["bc_loss"], abs=1e-9)
 
@@ -83,7 +83,7 @@ def test_bc_weight_is_alpha_over_mean_abs_q_floored(pretrained):
 @pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
 def test_recipe_sets_every_loop_and_a_given_value_wins(pretrained, algo):
     """recipe='default' floors mean|Q| at 1.0 in the BC weight; paper_plain has no BC anchor; bc_q_floor overrides."""
-    loops = lambda model: [getattr(model, name).config for name in model.loop_names]  # noqa: E731
+    loops = lambda model: [getattr(model, name).recipe for name in model.loop_names]  # noqa: E731
     default = algo("VLAPolicy", make_env(), pretrained=pretrained, **FAST)
     assert [(c.bc_alpha, c.bc_q_floor, c.target_clip) for c in loops(default)] == \
         [(0.02, 1.0, (0.0, 1.0))] * len(default.loop_names)
@@ -171,7 +171,7 @@ def test_flower_rl_moves_projection_and_expert_with_one_optimizer(pretrained):
     policy = model.policy
     assert optimizer_params == {id(p) for p in (*policy.projection.parameters(), *policy.expert.parameters())}
     before = {name: snapshot(getattr(model.policy, name)) for name in ("backbone", "projection", "expert")}
-    batch = sample_batch(model.buffers["joint"], "joint", 16, model.z_shape, model.a_shape)
+    batch = sample_batch(model.buffers["joint"], model.joint.stores, 16, model.z_shape, model.a_shape)
     model.joint.actor_step(batch)
     assert changed(before["projection"], model.policy.projection) and changed(before["expert"], model.policy.expert)
     assert not changed(before["backbone"], model.policy.backbone)
@@ -201,7 +201,7 @@ def test_save_load_predicts_the_same_and_learning_continues(algo, pretrained, tm
 
 @pytest.mark.parametrize("n_steps", [1, 3])
 def test_demonstrations_are_chunked_into_replay_and_mixed_into_every_minibatch(pretrained, recording, n_steps):
-    from envs.demos import iter_segments
+    from tempo_sb3.recordings import iter_segments
 
     model = filled(TEMPO("VLAPolicy", make_env(), pretrained=pretrained, demonstrations=str(recording),
                          demo_fraction=0.25, n_steps=n_steps, **FAST))
@@ -276,7 +276,7 @@ def test_n_step_returns_sum_rewards_up_to_the_instructions_end():
 @pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
 def test_n_step_training_bootstraps_with_the_samples_discount(algo, pretrained, tmp_path):
     model = filled(algo("VLAPolicy", make_env(), pretrained=pretrained, n_steps=3, **FAST))
-    name = model._buffer_names()[0]
+    name = model.loop_names[0]
     batch = model._sample(name, 16)
     assert batch.discount is not None
     k = th.log(batch.discount) / np.log(0.99)  # how many rewards each return sums: 1 to 3
@@ -303,9 +303,10 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(update_ratio="5:0"), "the semantic side must be > 0"),
     (dict(update_ratio="3:1", n_action_updates=2, action_policy_delay=1), r"it needs d_s = 3/2"),
     (dict(update_ratio="5:1", semantic_policy_delay=3), "needs semantic_policy_delay=10, got 3"),
-    (dict(task_set=["open_drawer", "fly_away"]), r"\['fly_away'\] not in CALVIN's 34 subtasks"),
+    (dict(task_set=["open_drawer", "fly_away"]), r"\['fly_away'\] not among the env's 34 tasks"),
     (dict(n_action_updates=0), "n_action_updates must be a positive int, got 0"),
-    (dict(recipe="fancy"), "recipe must be 'default' or 'paper_plain'"),
+    (dict(recipe="fancy"), r"recipe must be one of \['default', 'paper_plain'\], got 'fancy'"),
+    (dict(bc_alfa=0.1), r"unknown recipe switches \['bc_alfa'\]"),
     (dict(demonstrations="nowhere"), r"demonstrations: \['nowhere'\] are not recordings"),
     (dict(demo_fraction=1.0), r"demo_fraction must be in \(0, 1\), got 1.0"),
     (dict(bc_q_floor=0), "bc_q_floor must be a number > 0, got 0"),

@@ -120,7 +120,7 @@ def test_train_py_evaluates_on_the_training_envs_observations(train_module, tmp_
                               "-n", "12", "--eval-freq", "6", "--eval-episodes", "1", "-f", str(tmp_path / "logs"),
                               "--hyperparams", "learning_starts:4", "batch_size:4", "buffer_size:100",
                               "demonstrations:None"]) == 0
-    from tempo_sb3.fig4 import evaluation_runs, summed_rewards
+    from analysis.fig4 import evaluation_runs, summed_rewards
 
     (run,) = evaluation_runs(tmp_path / "logs", "flower_rl", "BlockSlide-v0")
     steps, rewards, _ = summed_rewards(run)

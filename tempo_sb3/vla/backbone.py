@@ -20,10 +20,13 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from envs.chunk import PREVIOUS_ACTIONS
 
 # Orientation entries (Euler angles) wrap at +-pi (the TCP's roll sits right at pi): they enter as sin and cos.
 ROBOT_ANGLES = slice(3, 6)  # TCP Euler, in both arms' robot_obs (Panda 15-D, xArm 14-D)
+# The observation key of the actions the env executed before this observation, oldest first, (N, 7): an env that
+# shows them to the policy (the replica's ``action_history`` option) puts them there.
+PREVIOUS_ACTIONS = "previous_actions"
+
 # Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, calvin_spec.md) and
 # the real-robot replicas' 7-D (drawer opening, object xyz, object Euler; envs/realworld.py).
 SCENE_ANGLE_LAYOUTS = {24: ((9, 12), (15, 18), (21, 24)), 7: ((4, 7),)}

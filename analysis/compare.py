@@ -1,6 +1,6 @@
 """Seeds side by side: CALVIN evaluation JSONs (``evaluate.py --json``) grouped by policy, mean ± std over seeds.
 
-    python -m tempo_sb3.compare --group SFT runs/eval_sft_d1000.json \\
+    python -m analysis.compare --group SFT runs/eval_sft_d1000.json \\
         --group "TEMPO 5:1" runs/table5/eval_default_tempo_s*.json \\
         --group FlowerRL runs/table5/eval_default_flower_rl_s*.json --markdown
 
@@ -12,7 +12,7 @@ Two runs on the same chains, chain by chain (``--pair A.json B.json``, repeatabl
 over the chains and its paired standard error. Both runs meet the same chains, so what a chain makes easy or hard
 for both cancels, and the paired error is the smaller one when the runs agree chain by chain.
 
-    python -m tempo_sb3.compare --pair results/s11/eval_default_tempo_s3.json \\
+    python -m analysis.compare --pair results/s11/eval_default_tempo_s3.json \\
         results/s11/eval_default_flower_rl_s3.json
 """
 
@@ -28,7 +28,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from tempo_sb3.evaluation import CHAIN_LENGTH
+from envs.evaluation import CHAIN_LENGTH
 
 
 def load_summary(path) -> dict:

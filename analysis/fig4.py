@@ -1,7 +1,7 @@
 """The paper's Fig. 4 for the real-robot replicas: evaluation reward against training steps, and rollout frames.
 
-    python -m tempo_sb3.fig4 curves --log-folder runs/fig4 --out docs/fig4_rewards.png
-    python -m tempo_sb3.fig4 frames --model TEMPO runs/fig4/tempo/BlockSlide-v0_1/BlockSlide-v0.zip \\
+    python -m analysis.fig4 curves --log-folder runs/fig4 --out docs/fig4_rewards.png
+    python -m analysis.fig4 frames --model TEMPO runs/fig4/tempo/BlockSlide-v0_1/BlockSlide-v0.zip \\
         --model FlowerRL runs/fig4/flower_rl/BlockSlide-v0_1/BlockSlide-v0.zip --env BlockSlide-v0 \\
         --out docs/fig4_frames_blockslide.png
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tempo_sb3.plots import pyplot, save_figure
+from analysis.plots import pyplot, save_figure
 
 ALGORITHMS = {"tempo": "TEMPO", "flower_rl": "FlowerRL"}
 TASKS = ("BlockSlide-v0", "CarRetrieval-v0")
@@ -90,10 +90,11 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
-    from tempo_sb3.evaluation import ModelPolicy, load_model, model_env_settings
+    from envs.evaluation import ChunkPolicy, env_settings
+    from tempo_sb3.policies import load_model
 
     saved = load_model(model_path)
-    settings = model_env_settings(saved)
+    settings = env_settings(saved)
     env = gym.make(env_id, obs_mode=settings["obs_mode"], action_chunk=settings["action_chunk"],
                    **settings.get("resolutions", {}))
     from envs.calvin import render_static
@@ -103,7 +104,7 @@ def rollout_frames(model_path, env_id: str, seed: int, n_frames: int, resolution
     # the picture comes from a camera of its own, larger than the policy's, at the third-person camera's pose
     camera = Camera(env.unwrapped.p, resolution, POSE["fov"], POSE["near"], POSE["far"])
     try:
-        policy = ModelPolicy(saved, env)
+        policy = ChunkPolicy(saved, env)
         obs, _ = env.reset(seed=seed)
         frames = [render_static(camera, POSE)]
         terminated = truncated = False
@@ -130,7 +131,7 @@ def plot_frames(models: dict[str, str], env_id: str, out, seed: int = 0, n_frame
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tempo_sb3.fig4", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m analysis.fig4", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     curves = commands.add_parser("curves", help="evaluation reward against training steps, mean ± std over seeds")

@@ -1,6 +1,6 @@
 """Training curves from SB3 Monitor files: success against training steps, mean ± 1 std over seeds (PNG).
 
-    python -m tempo_sb3.plots --run TEMPO runs/rl/tempo/CalvinReplica-D-v0_1 \\
+    python -m analysis.plots --run TEMPO runs/rl/tempo/CalvinReplica-D-v0_1 \\
                               --run FlowerRL runs/rl/flower_rl/CalvinReplica-D-v0_1 --out curves.png
 
 Each ``--run LABEL DIR [DIR ...]`` is one curve; several DIRs are seeds. A DIR holds SB3 ``*.monitor.csv`` files

@@ -14,7 +14,6 @@ process). ``run_chains_parallel`` splits the chains over worker processes and me
 from __future__ import annotations
 
 import multiprocessing
-import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -157,7 +156,7 @@ def _run_indexed(item: tuple[int, int]) -> tuple[int, ChainResult]:
 def summarize(results: Sequence[ChainResult]) -> dict:
     """``avg_len``, ``sr`` (SR1-SR5), ``per_task`` (``success_rate`` and ``count`` over attempts), and each
     chain's score by chain id (``chain_ids``, ``chain_scores``): two runs on the same chains can then be compared
-    chain by chain (``tempo_sb3.compare --pair``)."""
+    chain by chain (``python -m analysis.compare --pair``)."""
     if not results:
         raise ValueError("no chain results to summarize")
     scores = np.array([r.successes for r in results])
@@ -215,56 +214,30 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
 
 
 # --- learned policies ------------------------------------------------------------------------------------------
-def load_model(path):
-    """The VLAPolicy of a saved policy (``VLAPolicy.save``, e.g. SFT's policy.pt) or of a saved TEMPO / FlowerRL
-    model (``model.save``, a .zip), with a clear error for a missing or foreign file. A VLAPolicy already loaded
-    is returned as it is, so a caller that loaded one once can hand it on."""
-    from pathlib import Path
-
-    from stable_baselines3.common.save_util import load_from_zip_file
-
-    from tempo_sb3.policies import VLAPolicy
-
-    if isinstance(path, VLAPolicy):
-        return path
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"model file {path} does not exist")
-    try:
-        if path.suffix == ".zip":
-            data, params, _ = load_from_zip_file(path, device="cpu")
-            policy = VLAPolicy(data["observation_space"], data["action_space"], None, **data["policy_kwargs"])
-            policy.load_state_dict(params["policy"])
-            return policy
-        return VLAPolicy.load(str(path), device="cpu")
-    except Exception as error:  # a truncated file, another class's checkpoint
-        raise ValueError(f"{path} is not a saved VLAPolicy ({type(error).__name__}: {error})") from error
-
-
-def model_env_settings(model) -> dict:
-    """The env settings a saved policy (a path or a loaded VLAPolicy) was built for: obs_mode, action_chunk, camera
-    resolutions, action_history (only where it sees previous actions)."""
-    policy = load_model(model)
+def env_settings(policy) -> dict:
+    """The env keywords a policy's spaces need (``obs_mode``, ``action_chunk``, camera resolutions, and
+    ``action_history`` only where it sees previous actions), read from its ``observation_space`` and
+    ``action_space`` (any SB3 policy built for a chunk env of the replica)."""
     space = policy.observation_space
-    settings = dict(obs_mode=policy.obs_mode, action_chunk=int(policy.action_space.shape[0]))
+    obs_mode = "rgb" if "rgb_static" in space.spaces else "state"
+    settings = dict(obs_mode=obs_mode, action_chunk=int(policy.action_space.shape[0]))
     if action_history_length(space):
         settings["action_history"] = action_history_length(space)
-    if policy.obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
+    if obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
         settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[1]),
                                        gripper_resolution=int(space["rgb_gripper"].shape[1]))
     return settings
 
 
-class ModelPolicy:
-    """A saved VLAPolicy (a path, or the policy already loaded) under the protocol: one chunk per call, reseeded per
-    chain (for ``deterministic=False``)."""
+class ChunkPolicy:
+    """An SB3 policy (``predict`` and its spaces; e.g. a loaded VLAPolicy) under the protocol: one chunk per call,
+    torch reseeded per chain (for ``deterministic=False``). ``name`` is how errors call it."""
 
-    def __init__(self, model, env, seed: int = 0, deterministic: bool = True):
+    def __init__(self, policy, env, seed: int = 0, deterministic: bool = True, name: str = "the policy"):
         import torch as th
 
-        th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (design.md §4)
-        self.policy = load_model(model)
-        name = model if isinstance(model, (str, os.PathLike)) else "the policy"
+        th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (docs/design.md, performance)
+        self.policy = policy
         ours, theirs = env.observation_space.spaces, self.policy.observation_space.spaces
         # an RL model trained on images saw them channel-first (SB3's VecTransposeImage): transpose for it
         self.transpose = [k for k in ours if k in theirs and len(ours[k].shape) == 3
