@@ -48,7 +48,7 @@ def post_train(sft: Path, out: Path, timesteps: int, seed: int, conf_file: Path)
     config = check_config(conf_file, ENV_ID, "tempo")
     kwargs = {k: v for k, v in config.items() if k not in ZOO_KEYS}  # TEMPO's own constructor arguments
     kwargs.update(DEMO_SETTINGS, pretrained=str(sft))
-    th.set_num_threads(1)  # MLP-sized updates at batch 64: one thread is fastest (design.md §4)
+    th.set_num_threads(1)  # MLP-sized updates at batch 64: one thread is fastest (docs/design.md §4)
     env = gym.make(ENV_ID, **config.get("env_kwargs", {}))
     model = TEMPO(config["policy"], env, seed=seed, tensorboard_log=str(out / "tb"), **kwargs)
     model.learn(timesteps, progress_bar=True)

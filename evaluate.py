@@ -90,7 +90,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--stochastic", action="store_true", help="model: sample the flow's initial noise")
     parser.add_argument("--expert-reference", choices=REFERENCES, default=None,
                         help="expert: compute actions from the TCP in robot_obs (the default) or from the commanded "
-                             "target pose (what the expert used before session 11)")
+                             "target pose (CALVIN's use_target_pose, hidden from robot_obs)")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
                         help="a real-robot replica instead of CALVIN: success over --trials episodes")

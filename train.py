@@ -159,8 +159,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--action-history", type=int, default=0,
                      help="state backbone: the policy also sees the last N actions sent (0: CALVIN's observation)")
     sft.add_argument("--paraphrases", type=int, default=None,
-                     help="train on the first N training paraphrases of each task (default: all 12; 6 is the set "
-                          "the README's rows before session 10 used)")
+                     help="train on the first N training paraphrases of each task (default: all 12; 6: the "
+                          "original six, what the earliest SFT studies in docs/results.md trained on)")
     sft.add_argument("--lang-noise", type=float, default=0.0,
                      help="norm of Gaussian noise on the (unit) instruction embedding, so held-out paraphrases land "
                           "among the training ones (0: off)")
@@ -207,6 +207,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.algo != "sft":
         return run_zoo(args)
+    import envs  # noqa: F401  (registers the env ids the recordings name)
     from tempo_sb3.sft import SFTConfig, train_sft
 
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,

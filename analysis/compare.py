@@ -12,8 +12,8 @@ Two runs on the same chains, chain by chain (``--pair A.json B.json``, repeatabl
 over the chains and its paired standard error. Both runs meet the same chains, so what a chain makes easy or hard
 for both cancels, and the paired error is the smaller one when the runs agree chain by chain.
 
-    python -m analysis.compare --pair results/s11/eval_default_tempo_s3.json \\
-        results/s11/eval_default_flower_rl_s3.json
+    python -m analysis.compare --pair results/post_training_default_recipe/eval_default_tempo_s3.json \\
+        results/post_training_default_recipe/eval_default_flower_rl_s3.json
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 
 The README's latent-drift columns are the value of `semantic/latent_drift` at the end of each post-training run:
 
-    python analysis/last_scalar.py runs/s11/default_s*/tb_* --tag semantic/latent_drift
+    python analysis/last_scalar.py runs/post_training/default_s*/tb_* --tag semantic/latent_drift
 
 Each path is searched recursively for event files; every directory holding one is a run.
 """

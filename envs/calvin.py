@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.chains import Chain, initial_scene_obs, make_chains
-from envs.language import LANG_DIM, embed_instruction, instruction_for
+from envs.language import LANG_DIM, TRAIN_INSTRUCTIONS, embed_instruction, instruction_for
 from envs.replica_env import ReplicaEnv
 from envs.robot import Panda
 from envs.scene import SLIDER_BLOCK_Z, PlayTable, contacts
@@ -120,6 +120,11 @@ class CalvinReplicaEnv(ReplicaEnv):
         chain = self._train_chains[self._train_pos]
         self._train_pos += 1
         return chain
+
+    def training_instructions(self, task: str) -> tuple[str, ...]:
+        """The twelve training paraphrases of a CALVIN task (envs/language.py)."""
+        (task,) = validate_tasks([task])
+        return tuple(TRAIN_INSTRUCTIONS[task])
 
     @property
     def task(self) -> str:

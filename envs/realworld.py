@@ -296,6 +296,12 @@ class RealWorldEnv(ReplicaEnv):
         self._steps = 0
         self._last_success = False
 
+    def training_instructions(self, task: str) -> tuple[str, ...]:
+        """A real-robot task has one instruction, in training as in evaluation."""
+        if task not in INSTRUCTIONS:
+            raise ValueError(f"unknown task {task!r}; expected one of {sorted(INSTRUCTIONS)}")
+        return (INSTRUCTIONS[task],)
+
     # --- gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         opening = self._check_options(options)

@@ -6,8 +6,8 @@ step's return), ``render_static()`` (the third-person picture), ``obs_mode``, ``
 ``_steps`` (control steps so far) and ``ep_len``.
 
 What it offers a learning library (docs/design.md, "5. The library and an env"): ``tasks``, the names of the tasks it
-poses (the ``info["task"]`` of its steps; a post-training ``task_set`` is checked against them), and
-``embed_instruction(text)``, the language embedding its ``lang`` observation holds (to embed recorded instructions).
+poses (the ``info["task"]`` of its steps; a post-training ``task_set`` is checked against them),
+``training_instructions(task)``, the instructions SFT trains a task with, and ``embed_instruction(text)``, the language embedding its ``lang`` observation holds (to embed recorded instructions).
 """
 
 from __future__ import annotations
@@ -23,6 +23,10 @@ class ReplicaEnv(gym.Env):
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
     ep_len: int  # control steps before an instruction is truncated
     tasks: tuple[str, ...] = ()  # the tasks this env poses, as its steps' info["task"] names them
+
+    def training_instructions(self, task: str) -> tuple[str, ...]:
+        """The instructions ``task`` is trained with (a learner's SFT draws among them)."""
+        raise NotImplementedError
 
     @staticmethod
     def embed_instruction(text: str) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""CALVIN's four play-table scenes as data (calvin_spec.md §3; CALVIN's ``conf/scene/calvin_scene_*.yaml``).
+"""CALVIN's four play-table scenes as data (docs/design.md §6; CALVIN's ``conf/scene/calvin_scene_*.yaml``).
 
 Positions are CALVIN's link frames in scaled world metres at q = 0. Colours are the mean RGB of each scene's wood
 textures. Spawn ranges are CALVIN's (x per surface; y: table [-0.15, -0.03], sliders [0.05, 0.12]; z = 0.46).

@@ -65,3 +65,12 @@ def iter_segments(directory, tasks: Sequence[str] | None = None, success: bool |
             if keep(seg):
                 frames = {key: shard[key][seg["start"]:seg["end"]] for key in FRAME_KEYS}
                 yield {**seg, "scene": shard["scene"], "shard": entry["file"], **frames}
+
+
+def actions_before(actions: np.ndarray, length: int, earlier: np.ndarray | None = None) -> np.ndarray:
+    """(T, length, 7): for each of the T recorded ``actions``, the ``length`` executed before it, oldest first, as an
+    env's action history shows them (``PREVIOUS_ACTIONS``, tempo_sb3/vla/backbone.py); ``earlier`` are the
+    ``length`` actions before the first (default zeros: a reset)."""
+    earlier = np.zeros((length, actions.shape[1]), actions.dtype) if earlier is None else earlier
+    lead = np.concatenate([earlier, actions])
+    return np.lib.stride_tricks.sliding_window_view(lead[:-1], length, axis=0).transpose(0, 2, 1)

@@ -29,12 +29,11 @@ from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from tempo_sb3.checks import positive_int
 from tempo_sb3.progress import LoggedProgress
-from tempo_sb3.recordings import is_recording, iter_segments, read_manifest
-
-from envs.chunk import PREVIOUS_ACTIONS, actions_before
-from envs.language import TRAIN_INSTRUCTIONS, embed_instruction
+from tempo_sb3.recordings import actions_before, is_recording, iter_segments, read_manifest
+from tempo_sb3.vla.backbone import PREVIOUS_ACTIONS
 
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")
+UNNAMED_RECORDING_ENV = "CalvinReplica-D-v0"  # what a recording that names no env was made in (CALVIN's scenes)
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -56,7 +55,7 @@ class SFTConfig:
     ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
     lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
-    action_history: int = 0  # > 0: the policy also sees the last N actions sent (envs.chunk.ActionHistory); state only
+    action_history: int = 0  # > 0: the policy also sees the last N actions sent (the env's action_history); state only
     paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
     save_every: int = 1000
     log_every: int = 100
@@ -92,16 +91,15 @@ class SFTConfig:
 
 
 # --- the dataset -----------------------------------------------------------------------------------------------
-def training_instructions(task: str, paraphrases: int | None = None) -> tuple[str, ...]:
-    """The instructions a task is trained with: the first ``paraphrases`` (None: all) of CALVIN's training
-    paraphrases, or a real-robot task's one."""
-    from envs.realworld import INSTRUCTIONS
-
-    if task in TRAIN_INSTRUCTIONS:
-        return tuple(TRAIN_INSTRUCTIONS[task][:paraphrases])
-    if task in INSTRUCTIONS:
-        return (INSTRUCTIONS[task],)
-    raise ValueError(f"recorded task {task!r} is neither a CALVIN task nor a real-robot task")
+def training_instructions(env, task: str, paraphrases: int | None = None) -> tuple[str, ...]:
+    """The instructions a task is trained with: the first ``paraphrases`` (None: all) of the env's training
+    instructions for it (``env.training_instructions(task)``, docs/design.md §5)."""
+    try:
+        instructions = env.get_wrapper_attr("training_instructions")
+    except AttributeError:
+        raise ValueError("SFT needs an env that offers training_instructions(task) and embed_instruction(text) "
+                         "(docs/design.md §5)") from None
+    return tuple(instructions(task)[:paraphrases])
 
 
 def recording_env_id(directories: Sequence[str | Path]) -> str:
@@ -111,8 +109,8 @@ def recording_env_id(directories: Sequence[str | Path]) -> str:
         if not is_recording(directory):
             raise ValueError(f"demonstration folder {directory} does not exist or has no manifest.json")
         config = read_manifest(directory)["config"]
-        # CALVIN's scenes share one set of spaces; the real-robot recordings name their env
-        ids.add(config.get("env") or "CalvinReplica-D-v0")
+        # CALVIN's scenes share one set of spaces; the recordings of other envs name theirs
+        ids.add(config.get("env") or UNNAMED_RECORDING_ENV)
     if len(ids) > 1:
         raise ValueError(f"the demonstration folders come from different envs {sorted(ids)}; train one policy per env")
     return ids.pop()
@@ -122,7 +120,9 @@ class DemoDataset:
     """All usable frames of one or more recordings, in memory, with their target chunks."""
 
     def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
-                 paraphrases: int | None = None):
+                 paraphrases: int | None = None, env=None):
+        """``env``: where the tasks' training instructions and their embeddings come from; None: an env of the
+        recordings' own id (``recording_env_id``)."""
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
         columns = {k: [] for k in keys + ([PREVIOUS_ACTIONS] if action_history else [])}
         shard, shard_end, before = None, 0, np.zeros((action_history, 7), np.float32)
@@ -167,10 +167,16 @@ class DemoDataset:
         self.scenes = np.array(scenes)
         # every training instruction of every recorded task, embedded once: (n_tasks, n_paraphrases, 384); a task
         # with fewer paraphrases than the most repeats its own cyclically, so each is drawn about equally often
-        sentences = [training_instructions(t, paraphrases) for t in self.task_names]
-        width = max(map(len, sentences))
-        self.paraphrases = np.stack([np.stack([embed_instruction(group[i % len(group)]) for i in range(width)])
-                                     for group in sentences]).astype(np.float32)
+        language = make_env(recording_env_id(directories), "state") if env is None else env
+        try:
+            sentences = [training_instructions(language, t, paraphrases) for t in self.task_names]
+            width = max(map(len, sentences))
+            embed = language.get_wrapper_attr("embed_instruction")
+            self.paraphrases = np.stack([np.stack([embed(group[i % len(group)]) for i in range(width)])
+                                         for group in sentences]).astype(np.float32)
+        finally:
+            if env is None:
+                language.close()
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -209,16 +215,23 @@ def make_policy(config: SFTConfig, observation_space, action_space):
     return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **config.policy_kwargs)
 
 
+def make_env(env_id: str, obs_mode: str, **kwargs):
+    """``gym.make(env_id, obs_mode=..., **kwargs)``, with a clear error for an id nobody registered."""
+    import gymnasium as gym
+
+    try:
+        return gym.make(env_id, obs_mode=obs_mode, **kwargs)
+    except gym.error.NameNotFound:
+        raise ValueError(f"the recordings were made in {env_id!r}, which is not registered: import the package that "
+                         f"registers it first (for the CALVIN replica: import envs)") from None
+
+
 def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64,
                action_history: int = 0):
     """The chunk env's observation and action spaces (the policy is built for them)."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401  (registers the ids)
-
     history = dict(action_history=action_history) if action_history else {}
-    env = gym.make(env_id, obs_mode=obs_mode, action_chunk=chunk,
-                   static_resolution=static_resolution, gripper_resolution=gripper_resolution, **history)
+    env = make_env(env_id, obs_mode, action_chunk=chunk, static_resolution=static_resolution,
+                   gripper_resolution=gripper_resolution, **history)
     spaces = env.observation_space, env.action_space
     env.close()
     return spaces

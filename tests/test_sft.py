@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from envs import demos
 from envs.evaluation import ChunkPolicy
+from tempo_sb3 import recordings
 from tempo_sb3.policies import load_model
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
@@ -28,7 +28,7 @@ def _config(recording, out, **overrides) -> SFTConfig:
 
 def test_dataset_targets_are_the_next_actions_padded_with_hold(recording):
     data = DemoDataset([recording], "state", chunk=10)
-    segments = [s for s in demos.iter_segments(recording, success=True)]
+    segments = [s for s in recordings.iter_segments(recording, success=True)]
     row, used_segments = 0, 0
     for seg in segments:  # rebuild the expected (obs, target) of every kept frame
         n, actions = seg["end"] - seg["start"], seg["rel_actions"]
@@ -190,7 +190,7 @@ def test_a_loaded_policy_runs_like_its_file(evaluate_module, saved_policy):
 # --- the previous actions as an input (--action-history) ----------------------------------------------------------
 def test_dataset_history_is_the_actions_executed_before_each_frame_across_segments(recording):
     data = DemoDataset([recording], "state", chunk=10, action_history=10)
-    shard = demos.load_shard(Path(recording) / demos.read_manifest(recording)["shards"][0]["file"])
+    shard = recordings.load_shard(Path(recording) / recordings.read_manifest(recording)["shards"][0]["file"])
     later = next(s for s in shard["segments"][1:] if s["success"])  # a frame whose history reaches back a segment
     t = next(t for t in range(later["start"], later["start"] + 5) if not shard["perturbed"][t:t + 10].any())
     row = int(np.flatnonzero((data.obs["robot_obs"] == shard["robot_obs"][t]).all(1))[0])

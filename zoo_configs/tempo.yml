@@ -21,7 +21,7 @@ CalvinReplica-D-v0:
   latent_noise: 0.05
   action_noise_std: 0.1
   critic_lr: 0.0003
-  recipe: 'default'             # critic warm-up, targets clipped to [0, 1], BC anchor (mean|Q| floored at 1), actor grad clip (design.md §3b)
+  recipe: 'default'             # critic warm-up, targets clipped to [0, 1], BC anchor (mean|Q| floored at 1), actor grad clip (docs/design.md §3b)
 
 # The real-robot replicas (envs/realworld.py, Fig. 4), CPU-sized: 1500 chunks, actors after 400 critic updates, the
 # 60 recorded demonstrations mixed into replay. Record them and pretrain first (README, "The real-robot tasks").

@@ -27,7 +27,7 @@ ROBOT_ANGLES = slice(3, 6)  # TCP Euler, in both arms' robot_obs (Panda 15-D, xA
 # shows them to the policy (the replica's ``action_history`` option) puts them there.
 PREVIOUS_ACTIONS = "previous_actions"
 
-# Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, calvin_spec.md) and
+# Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, CALVIN's scene_obs layout) and
 # the real-robot replicas' 7-D (drawer opening, object xyz, object Euler; envs/realworld.py).
 SCENE_ANGLE_LAYOUTS = {24: ((9, 12), (15, 18), (21, 24)), 7: ((4, 7),)}
 IMAGE_KEYS = ("rgb_static", "rgb_gripper")

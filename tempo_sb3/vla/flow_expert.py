@@ -4,7 +4,7 @@ chunk, FLOWER-shaped (action tokens attend to z; the flow time conditions every 
 Rectified flow: x_tau = (1 - tau) x0 + tau a with x0 ~ N(0, I), the network predicts the velocity a - x0, and a
 chunk is sampled by integrating dx/dtau = v(x, tau, z) from tau = 0 to 1 with ``n_steps`` Euler steps (4, FLOWER's).
 
-For TD3 the expert must be a deterministic, differentiable function a = pi^a(z) (design.md §3): ``act(z)`` starts
+For TD3 the expert must be a deterministic, differentiable function a = pi^a(z) (docs/design.md §3): ``act(z)`` starts
 from a fixed initial noise (a buffer drawn once at construction and saved with the weights) and keeps the graph
 through the Euler steps, so a critic's gradient reaches phi. ``act(z, deterministic=False)`` draws fresh noise.
 """
