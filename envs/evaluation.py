@@ -236,7 +236,7 @@ class ChunkPolicy:
     def __init__(self, policy, env, seed: int = 0, deterministic: bool = True, name: str = "the policy"):
         import torch as th
 
-        th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (docs/design.md, performance)
+        th.set_num_threads(1)  # inference at batch 1, one evaluation worker per core (docs/design.md §4)
         self.policy = policy
         ours, theirs = env.observation_space.spaces, self.policy.observation_space.spaces
         # an RL model trained on images saw them channel-first (SB3's VecTransposeImage): transpose for it
