@@ -5,9 +5,8 @@ This module holds
 
 * ``TASK_NAMES``: the 34 CALVIN subtask names, in CALVIN's order;
 * ``TRAIN_INSTRUCTIONS``: 12 hand-written paraphrases per task (408 in all;
-  CALVIN has 389), used while training.  The first 6 of each are the set the
-  project trained with until session 10 (``train.py sft --paraphrases 6``
-  trains on those alone);
+  CALVIN has 389), used while training.  The first 6 of each are the original
+  set (``train.py sft --paraphrases 6`` trains on those alone);
 * ``EVAL_INSTRUCTIONS``: one held-out paraphrase per task that never appears
   in training, so that evaluation tests generalisation to unseen wording (as
   CALVIN's validation annotations do);
@@ -15,11 +14,12 @@ This module holds
   embeddings (384-d, L2-normalised), the language encoder CALVIN's baselines
   use.
 
-The instructions are our own; they are not copied from CALVIN's annotation
-files.  Scene conventions they describe: a drawer (pulled toward the robot to
-open), a sliding door on a cabinet (moved left/right), a button that toggles a
-green LED, a switch (up = bulb on, down = off) lighting a yellow bulb, and
-three blocks (red, blue, pink).  Rotating "right" is clockwise seen from above.
+The instructions are our own (envs/data/instructions.json, read once at
+import); they are not copied from CALVIN's annotation files.  Scene
+conventions they describe: a drawer (pulled toward the robot to open), a
+sliding door on a cabinet (moved left/right), a button that toggles a green
+LED, a switch (up = bulb on, down = off) lighting a yellow bulb, and three
+blocks (red, blue, pink).  Rotating "right" is clockwise seen from above.
 
 The model takes ~10 s to load, and the instruction set is small and fixed, so
 embeddings are cached per sentence in memory and on disk: a process that only
@@ -30,6 +30,7 @@ the model at all.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 import threading
@@ -63,371 +64,26 @@ TASK_NAMES: tuple[str, ...] = CALVIN_TASKS
 
 
 # --------------------------------------------------------------------------
-# Instructions.  Block tasks are generated from per-colour templates so the
-# three colours get parallel wording (only the colour word differs), which is
-# what makes colour the discriminating feature for the policy.
+# Instructions: data in envs/data/instructions.json, per task (in CALVIN's
+# order) its training paraphrases and its held-out instruction.  A block task's
+# sentences are the same for the three colours but for the colour word, which
+# is what makes colour the discriminating feature for the policy.
 # --------------------------------------------------------------------------
 
-def _rotate_right(c: str) -> tuple[str, ...]:
-    return (
-        f"rotate the {c} block to the right",
-        f"turn the {c} block clockwise",
-        f"twist the {c} block to the right",
-        f"spin the {c} block clockwise",
-        f"grab the {c} block and rotate it right",
-        f"rotate the {c} cube clockwise",
-        f"rotate the {c} block clockwise",
-        f"turn the {c} block towards the right",
-        f"take the {c} block and turn it clockwise",
-        f"grasp the {c} block and twist it to the right",
-        f"rotate the {c} object rightwards",
-        f"make the {c} block turn clockwise",
-    )
+INSTRUCTIONS_FILE = Path(__file__).parent / "data" / "instructions.json"
 
 
-def _rotate_left(c: str) -> tuple[str, ...]:
-    return (
-        f"rotate the {c} block to the left",
-        f"turn the {c} block counterclockwise",
-        f"twist the {c} block to the left",
-        f"spin the {c} block anticlockwise",
-        f"grab the {c} block and rotate it left",
-        f"rotate the {c} cube counter-clockwise",
-        f"rotate the {c} block counterclockwise",
-        f"turn the {c} block towards the left",
-        f"take the {c} block and turn it anticlockwise",
-        f"grasp the {c} block and twist it to the left",
-        f"rotate the {c} object leftwards",
-        f"make the {c} block turn counterclockwise",
-    )
-
-
-def _push_right(c: str) -> tuple[str, ...]:
-    return (
-        f"push the {c} block to the right",
-        f"slide the {c} block rightwards",
-        f"nudge the {c} block to the right",
-        f"shove the {c} block towards the right",
-        f"move the {c} block right by pushing it",
-        f"push the {c} cube right along the table",
-        f"push the {c} block rightwards",
-        f"slide the {c} block to the right",
-        f"use the gripper to push the {c} block right",
-        f"move the {c} block to the right without lifting it",
-        f"shift the {c} block a bit to the right",
-        f"sweep the {c} block towards the right",
-    )
-
-
-def _push_left(c: str) -> tuple[str, ...]:
-    return (
-        f"push the {c} block to the left",
-        f"slide the {c} block leftwards",
-        f"nudge the {c} block to the left",
-        f"shove the {c} block towards the left",
-        f"move the {c} block left by pushing it",
-        f"push the {c} cube left along the table",
-        f"push the {c} block leftwards",
-        f"slide the {c} block to the left",
-        f"use the gripper to push the {c} block left",
-        f"move the {c} block to the left without lifting it",
-        f"shift the {c} block a bit to the left",
-        f"sweep the {c} block towards the left",
-    )
-
-
-def _lift_table(c: str) -> tuple[str, ...]:
-    return (
-        f"lift the {c} block from the table",
-        f"pick up the {c} block on the table",
-        f"grasp the {c} block and raise it off the table",
-        f"take the {c} block off the tabletop",
-        f"grab the {c} block lying on the table and lift it",
-        f"raise the {c} cube up from the table",
-        f"lift up the {c} block",
-        f"grab the {c} block from the table",
-        f"hold the {c} block up above the table",
-        f"take the {c} block from the table and hold it up",
-        f"lift the {c} cube off the table",
-        f"pick up the {c} object from the table",
-    )
-
-
-def _lift_slider(c: str) -> tuple[str, ...]:
-    return (
-        f"lift the {c} block out of the cabinet",
-        f"pick up the {c} block from the sliding cabinet",
-        f"take the {c} block out from behind the sliding door",
-        f"grab the {c} block inside the cupboard and lift it",
-        f"retrieve the {c} block from the cabinet",
-        f"pull the {c} cube up out of the slider cabinet",
-        f"lift the {c} block from the sliding cabinet",
-        f"take the {c} block from inside the cabinet",
-        f"grasp the {c} block in the cupboard",
-        f"pick the {c} block up from the slider",
-        f"get the {c} block out of the cupboard",
-        f"lift up the {c} block that sits in the cabinet",
-    )
-
-
-def _lift_drawer(c: str) -> tuple[str, ...]:
-    return (
-        f"lift the {c} block out of the drawer",
-        f"pick up the {c} block from the drawer",
-        f"take the {c} block out of the open drawer",
-        f"grab the {c} block in the drawer and raise it",
-        f"retrieve the {c} block from inside the drawer",
-        f"pull the {c} cube up out of the drawer",
-        f"lift the {c} block from the drawer",
-        f"take the {c} block from inside the drawer",
-        f"grasp the {c} block lying in the drawer",
-        f"hold up the {c} block from the drawer",
-        f"get the {c} block out of the drawer",
-        f"lift up the {c} block that sits in the drawer",
-    )
-
-
-_COLOUR_EVAL = {
-    "rotate_{c}_block_right": "give the {c} block a clockwise quarter turn",
-    "rotate_{c}_block_left": "give the {c} block a counterclockwise quarter turn",
-    "push_{c}_block_right": "gently push the {c} block over to the right side",
-    "push_{c}_block_left": "gently push the {c} block over to the left side",
-    "lift_{c}_block_table": "pick the {c} block up off the table surface",
-    "lift_{c}_block_slider": "reach into the cabinet and pick up the {c} block",
-    "lift_{c}_block_drawer": "reach into the drawer and pick up the {c} block",
-}
-
-_COLOUR_TRAIN = {
-    "rotate_{c}_block_right": _rotate_right,
-    "rotate_{c}_block_left": _rotate_left,
-    "push_{c}_block_right": _push_right,
-    "push_{c}_block_left": _push_left,
-    "lift_{c}_block_table": _lift_table,
-    "lift_{c}_block_slider": _lift_slider,
-    "lift_{c}_block_drawer": _lift_drawer,
-}
-
-_FIXED_TRAIN: dict[str, tuple[str, ...]] = {
-    "move_slider_left": (
-        "move the sliding door to the left",
-        "slide the cabinet door left",
-        "push the slider to the left side",
-        "shift the sliding door leftwards",
-        "open the sliding door by moving it left",
-        "slide the door of the cupboard to the left",
-        "push the sliding door to the left",
-        "move the sliding panel to the left",
-        "slide the slider left",
-        "slide the door to the left",
-        "shift the cupboard door to the left",
-        "move the slider towards the left",
-    ),
-    "move_slider_right": (
-        "move the sliding door to the right",
-        "slide the cabinet door right",
-        "push the slider to the right side",
-        "shift the sliding door rightwards",
-        "move the slider all the way right",
-        "slide the door of the cupboard to the right",
-        "push the sliding door to the right",
-        "move the sliding panel to the right",
-        "slide the slider right",
-        "slide the door to the right",
-        "shift the cupboard door to the right",
-        "move the slider towards the right",
-    ),
-    "open_drawer": (
-        "open the drawer",
-        "pull the drawer open",
-        "pull the handle to open the drawer",
-        "slide the drawer out",
-        "grab the drawer handle and pull it towards you",
-        "open up the drawer under the table",
-        "pull out the drawer",
-        "open the drawer under the table top",
-        "pull the drawer towards the robot",
-        "draw the drawer out",
-        "take hold of the handle and open the drawer",
-        "get the drawer open",
-    ),
-    "close_drawer": (
-        "close the drawer",
-        "push the drawer shut",
-        "push the drawer closed",
-        "slide the drawer back in",
-        "shut the drawer",
-        "push the drawer handle away from you",
-        "close the drawer under the table",
-        "push the drawer in",
-        "slide the drawer shut",
-        "push the drawer back",
-        "grab the handle and close the drawer",
-        "get the drawer closed",
-    ),
-    "place_in_slider": (
-        "put the block in the cabinet",
-        "place the grasped block inside the sliding cabinet",
-        "set the block down in the cupboard",
-        "store the block behind the sliding door",
-        "put the object you are holding into the cabinet",
-        "drop the block off in the slider cabinet",
-        "put the block into the sliding cabinet",
-        "place the block in the cupboard",
-        "put the block you are holding in the cabinet",
-        "move the block into the cabinet and let go",
-        "leave the block inside the slider",
-        "set the grasped block in the cabinet",
-    ),
-    "place_in_drawer": (
-        "put the block in the drawer",
-        "place the grasped block inside the drawer",
-        "set the block down in the open drawer",
-        "store the block in the drawer",
-        "put the object you are holding into the drawer",
-        "drop the block into the drawer",
-        "put the block into the open drawer",
-        "place the block in the drawer",
-        "put the block you are holding in the drawer",
-        "move the block over the drawer and let go",
-        "leave the block inside the drawer",
-        "set the grasped block in the drawer",
-    ),
-    "stack_block": (
-        "stack the block on top of another block",
-        "put the block you hold on the other block",
-        "place the grasped block on top of a second block",
-        "build a tower of two blocks",
-        "stack the blocks",
-        "set the block down on top of the other one",
-        "put the block on top of the other block",
-        "stack the held block onto another one",
-        "place the block on the other block",
-        "make a stack of two blocks",
-        "set the block you are holding on top of a block",
-        "pile the block on the other one",
-    ),
-    "unstack_block": (
-        "unstack the blocks",
-        "take the top block off the stack",
-        "remove the block sitting on top of the other",
-        "lift the upper block off the tower",
-        "break up the block stack",
-        "pick the top block off the other block",
-        "take the block off the other block",
-        "remove the top block",
-        "lift the block off the block below it",
-        "take apart the stack of blocks",
-        "unstack the top block",
-        "grab the upper block and take it off the stack",
-    ),
-    "turn_on_lightbulb": (
-        "turn on the light bulb",
-        "push the switch up to turn on the yellow light",
-        "switch the lamp on",
-        "flip the switch upwards",
-        "light up the yellow bulb",
-        "move the light switch up",
-        "switch on the light bulb",
-        "turn the yellow light on",
-        "push the light switch up",
-        "move the switch up to light the bulb",
-        "turn on the lamp",
-        "make the yellow bulb light up",
-    ),
-    "turn_off_lightbulb": (
-        "turn off the light bulb",
-        "push the switch down to turn off the yellow light",
-        "switch the lamp off",
-        "flip the switch downwards",
-        "make the yellow bulb go dark",
-        "move the light switch down",
-        "switch off the light bulb",
-        "turn the yellow light off",
-        "push the light switch down",
-        "move the switch down to turn off the bulb",
-        "turn off the lamp",
-        "make the yellow bulb go out",
-    ),
-    "turn_on_led": (
-        "turn on the green led",
-        "press the button to switch on the green light",
-        "push the button so the led lights up",
-        "switch the led on",
-        "make the green lamp glow by pressing the button",
-        "light up the green led",
-        "switch on the green light",
-        "press the button to turn on the led",
-        "push the button to light the green lamp",
-        "turn the led on",
-        "press the button so the green light comes on",
-        "make the led glow green",
-    ),
-    "turn_off_led": (
-        "turn off the green led",
-        "press the button to switch off the green light",
-        "push the button so the led goes dark",
-        "switch the led off",
-        "press the button again to turn the green lamp off",
-        "make the green led stop glowing",
-        "switch off the green light",
-        "press the button to turn off the led",
-        "push the button to turn the green lamp off",
-        "turn the led off",
-        "press the button so the green light goes out",
-        "make the led go dark",
-    ),
-    "push_into_drawer": (
-        "push the block into the drawer",
-        "shove the block off the table into the drawer",
-        "slide the block over the edge into the open drawer",
-        "sweep the block into the drawer",
-        "push the cube off the tabletop so it falls in the drawer",
-        "nudge the block until it drops into the drawer",
-        "push the block into the open drawer",
-        "slide the block into the drawer",
-        "push the block off the table and into the drawer",
-        "shove the block into the drawer below",
-        "knock the block into the drawer",
-        "push the cube into the drawer",
-    ),
-}
-
-_FIXED_EVAL: dict[str, str] = {
-    "move_slider_left": "slide the cabinet's door over to the left",
-    "move_slider_right": "slide the cabinet's door over to the right",
-    "open_drawer": "open the drawer by pulling it",
-    "close_drawer": "push the drawer all the way in",
-    "place_in_slider": "place the block in the sliding cupboard",
-    "place_in_drawer": "deposit the held block in the drawer",
-    "stack_block": "place your block onto the other block",
-    "unstack_block": "remove the upper block from the stack",
-    "turn_on_lightbulb": "raise the switch so the bulb lights up",
-    "turn_off_lightbulb": "lower the switch so the bulb turns off",
-    "turn_on_led": "click the button to turn the green light on",
-    "turn_off_led": "click the button to turn the green light off",
-    "push_into_drawer": "push the block over the table edge into the drawer",
-}
-
-
-def _build() -> tuple[dict[str, tuple[str, ...]], dict[str, str]]:
-    train: dict[str, tuple[str, ...]] = {}
-    evals: dict[str, str] = {}
-    for task in TASK_NAMES:
-        if task in _FIXED_TRAIN:
-            train[task] = _FIXED_TRAIN[task]
-            evals[task] = _FIXED_EVAL[task]
-            continue
-        for pattern, make in _COLOUR_TRAIN.items():
-            for colour in ("red", "blue", "pink"):
-                if pattern.format(c=colour) == task:
-                    train[task] = make(colour)
-                    evals[task] = _COLOUR_EVAL[pattern].format(c=colour)
-        if task not in train:  # pragma: no cover - guards edits to the tables
-            raise AssertionError(f"no instructions for task {task!r}")
+def _load(path: Path = INSTRUCTIONS_FILE) -> tuple[dict[str, tuple[str, ...]], dict[str, str]]:
+    table = json.loads(path.read_text(encoding="utf-8"))
+    if list(table) != list(TASK_NAMES):  # pragma: no cover - guards edits to the table
+        raise AssertionError(f"{path}: expected the {len(TASK_NAMES)} CALVIN tasks in CALVIN's order, "
+                             f"got {list(table)}")
+    train = {task: tuple(table[task]["train"]) for task in TASK_NAMES}
+    evals = {task: table[task]["eval"] for task in TASK_NAMES}
     return train, evals
 
 
-TRAIN_INSTRUCTIONS, EVAL_INSTRUCTIONS = _build()
+TRAIN_INSTRUCTIONS, EVAL_INSTRUCTIONS = _load()
 _KNOWN = frozenset(s for group in TRAIN_INSTRUCTIONS.values() for s in group) | frozenset(EVAL_INSTRUCTIONS.values())
 
 

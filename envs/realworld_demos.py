@@ -1,4 +1,4 @@
-"""Demonstrations for the real-world replicas (envs/realworld.py), in envs/demos.py's shard format.
+"""Demonstrations for the real-world replicas (envs/realworld.py), in the recorder's shard format (envs/demos/).
 
     python -m envs.realworld_demos --env BlockSlide-v0 --demos 60 --out data/blockslide --seed 0
     python -m envs.realworld_demos --env CarRetrieval-v0 --demos 60 --out data/carretrieval --seed 0
@@ -8,20 +8,21 @@ The paper collects 60 human demonstrations per real-world task; these are the sc
 the set mixes episodes that open the drawer first with episodes that go straight for the object, in the
 proportion the start distribution gives.
 
-Noise injection is envs/demos.py's (its ``Perturbation``): with probability ``--noise`` per demonstration, at a
-random step in [0, 60) the expert is perturbed for 5-15 steps, by Gaussian noise (std 0.5) on its 6 arm
-dimensions or by a random push (the expert paused); the gripper command is never perturbed. The expert re-reads the
-state every step, so it corrects. A failed attempt is discarded and the demonstration retried from another start:
-attempt a of demonstration j resets the env with a seed drawn from (seed, j, a), and the noise from the same key,
-so a resumed recording equals an uninterrupted one.
+Noise injection is the recorder's (``envs.demos.perturbation.Perturbation``): with probability ``--noise`` per
+demonstration, at a random step in [0, 60) the expert is perturbed for 5-15 steps, by Gaussian noise (std 0.5) on
+its 6 arm dimensions or by a random push (the expert paused); the gripper command is never perturbed. The expert
+re-reads the state every step, so it corrects. A failed attempt is discarded and the demonstration retried from
+another start: attempt a of demonstration j resets the env with a seed drawn from (seed, j, a), and the noise from
+the same key, so a resumed recording equals an uninterrupted one.
 
-Storage is envs/demos.py's, through its own writer (``Episode``, ``Segment``, ``write_shard``, the manifest): one
-shard per demonstration (``shard_000007.npz``) holding one successful segment, and ``manifest.json``; rerunning
-the same command resumes, a larger ``--demos`` extends, another config is refused. ``envs.demos.iter_segments(out,
-success=True)`` reads them. Per shard: ``scene`` = the env id, ``seg_task`` = the task (``block_slide`` /
-``car_retrieval``), ``seg_instruction`` = its instruction, ``robot_obs`` (T, 14) and ``scene_obs`` (T, 7) in the
-env's layouts, ``rel_actions`` (T, 7), ``perturbed``, ``rgb_static`` / ``rgb_gripper``; ``start_stream`` = the reset
-seed, ``start_index`` = the attempt; ``end_reason`` says whether the expert opened the drawer first.
+Storage is the recorder's, through its writer (``envs.demos.format``: ``Episode``, ``Segment``, ``write_shard``, the
+manifest): one shard per demonstration (``shard_000007.npz``) holding one successful segment, and ``manifest.json``;
+rerunning the same command resumes, a larger ``--demos`` extends, another config is refused. The learner reads them
+with its reader of the format (its ``recordings.iter_segments(out, success=True)``). Per shard: ``scene`` = the env
+id, ``seg_task`` = the task (``block_slide`` / ``car_retrieval``), ``seg_instruction`` = its instruction,
+``robot_obs`` (T, 14) and ``scene_obs`` (T, 7) in the env's layouts, ``rel_actions`` (T, 7), ``perturbed``,
+``rgb_static`` / ``rgb_gripper``; ``start_stream`` = the reset seed, ``start_index`` = the attempt; ``end_reason``
+says whether the expert opened the drawer first.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from envs.sim import check_resolution
 
 FORMAT = 1
 MAX_ATTEMPTS = 20  # start states tried per demonstration before giving up
-KEY = 7  # first element of every random key here, apart from envs/demos.py's streams (0: play, 1: per-task)
+KEY = 7  # first element of every random key here, apart from the recorder's streams (0: play, 1: per-task)
 
 
 def _env_ids() -> tuple[str, ...]:

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet
-from pybullet_utils import bullet_client
+
+from envs.quiet import c_output_silenced
+
+with c_output_silenced(stdout=False, stderr=True):  # its "pybullet build time: ..." banner, on stderr
+    import pybullet
+    from pybullet_utils import bullet_client
 
 PHYSICS_HZ, CONTROL_HZ = 240, 30
 SUBSTEPS = PHYSICS_HZ // CONTROL_HZ  # CALVIN's action_repeat = 8
 
-# CALVIN's static camera (calvin_spec.md §3).
+# CALVIN's static camera (its conf/cameras/static.yaml; docs/design.md §6.1).
 STATIC_CAMERA = dict(eye=(2.871459, -2.166602, 2.555160), target=(-0.026242, -0.030233, 0.392000),
                      up=(0.404140, 0.226298, 0.886262), fov=10.0, near=0.01, far=10.0)
 GRIPPER_CAMERA = dict(fov=75.0, near=0.01, far=2.0)
@@ -28,7 +32,8 @@ class Client(bullet_client.BulletClient):
 
 
 def make_client() -> Client:
-    client = Client(connection_mode=pybullet.DIRECT)
+    with c_output_silenced(stdout=True):  # connecting with empty options prints "argv[0]=" on stdout
+        client = Client(connection_mode=pybullet.DIRECT)
     client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
     client.setTimeStep(1.0 / PHYSICS_HZ)
     client.setGravity(0, 0, -9.8)

@@ -1,4 +1,4 @@
-"""The demonstration recorder (envs/demos.py) and evaluate.py's expert policy and worker processes."""
+"""The demonstration recorder (envs/demos/, record.py) and evaluate.py's expert policy and worker processes."""
 
 from __future__ import annotations
 
@@ -11,14 +11,16 @@ import numpy as np
 import pytest
 
 from envs import demos
+from envs.demos import recorder
 from envs.experts import SKILLS, ScriptedExpert
+from tempo_sb3 import recordings
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = dict(static_resolution=32, gripper_resolution=32, subtasks_per_episode=2, progress=False)
 
 
 def _shards(directory: Path) -> dict:
-    return {p.name: demos.load_shard(p) for p in sorted(directory.glob("shard_*.npz"))}
+    return {p.name: recordings.load_shard(p) for p in sorted(directory.glob("shard_*.npz"))}
 
 
 def _assert_same_recording(a: Path, b: Path) -> None:
@@ -33,14 +35,14 @@ def _assert_same_recording(a: Path, b: Path) -> None:
 
 
 def test_shard_reads_back_identical_and_replays(tmp_path):
-    env = demos._make_env("D", 32, 32)
+    env = recorder._make_env("D", 32, 32)
     episode = demos.record_play_episode(env, ScriptedExpert(env), demos.TrainStarts(env), "D", 0, seed=5,
                                         subtasks=3, noise=1.0, skills=frozenset(SKILLS), resolutions=(32, 32))
     env.close()
     assert len(episode) > 0 and episode.segments
     size = demos.write_shard(tmp_path / "shard_000000.npz", episode)
     assert size == (tmp_path / "shard_000000.npz").stat().st_size
-    shard = demos.load_shard(tmp_path / "shard_000000.npz")
+    shard = recordings.load_shard(tmp_path / "shard_000000.npz")
 
     # Read back == the frames collected in memory.
     for key in demos.FRAME_KEYS:
@@ -61,7 +63,7 @@ def test_shard_reads_back_identical_and_replays(tmp_path):
 
     # Replaying the recorded actions from the recorded start reproduces every frame: frame t is the observation
     # before action t, and the actions are the ones the env executed.
-    env = demos._make_env("D", 32, 32)
+    env = recorder._make_env("D", 32, 32)
     assert demos.TrainStarts(env).goto(shard["start_stream"], shard["start_index"]) == episode.start_state
     for seg in shard["segments"]:
         obs, _ = env.start_task(seg["task"], seg["instruction"])
@@ -94,7 +96,7 @@ def test_interrupted_recording_resumes_to_the_same_data(tmp_path):
         e["frames"] for e in manifest["shards"])
 
     # iter_segments yields every segment's frames.
-    segments = list(demos.iter_segments(resumed))
+    segments = list(recordings.iter_segments(resumed))
     assert len(segments) == manifest["totals"]["segments"]
     for seg in segments:
         assert len(seg["rel_actions"]) == seg["end"] - seg["start"] == len(seg["rgb_static"])
@@ -110,7 +112,7 @@ def test_target_reference_recording_is_its_own_config(tmp_path):
     tcp = demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, **SMALL)  # the default
     assert "expert_reference" not in target["config"]  # recordings made before the option resume unchanged
     assert tcp["config"]["expert_reference"] == "tcp" and tcp["totals"]["successful_segments"] > 0
-    first = [next(demos.iter_segments(tmp_path / name))["rel_actions"] for name in ("target", "tcp")]
+    first = [next(recordings.iter_segments(tmp_path / name))["rel_actions"] for name in ("target", "tcp")]
     assert not np.array_equal(*[a[:20] for a in first])  # same episode, other actions
     with pytest.raises(ValueError, match="another config.*expert_reference"):
         demos.record(tmp_path / "tcp", ["D"], episodes=1, seed=2, noise=0.0, expert_reference="target", **SMALL)
@@ -119,26 +121,36 @@ def test_target_reference_recording_is_its_own_config(tmp_path):
 
 
 def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
+    import hashlib
+
     import gymnasium as gym
 
-    policy_path = ROOT / "checkpoints" / "sft_state_abc" / "policy.pt"
-    manifest = demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_policy=policy_path,
-                            perturb_probability=1.0, **SMALL)
-    assert manifest["config"]["perturb_policy"]["probability"] == 1.0
-    segments = list(demos.iter_segments(tmp_path / "run"))
+    from tempo_sb3.policies import load_model
+
+    policy_path = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
+    driven_by = dict(perturb_policy=policy_path, load_policy=load_model)
+    manifest = demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_probability=1.0,
+                            **driven_by, **SMALL)
+    assert manifest["config"]["perturb_policy"] == dict(
+        sha256=hashlib.sha256(policy_path.read_bytes()).hexdigest()[:16], probability=1.0)
+    segments = list(recordings.iter_segments(tmp_path / "run"))
     assert segments and all(seg["success"] for seg in segments)
     for seg in segments:  # the policy's steps come first, then the expert's, which are SFT targets
         flagged = seg["perturbed"]
         driven = int(np.argmin(flagged))
         assert demos.POLICY_STEPS[0] <= driven <= demos.POLICY_STEPS[1] and not flagged[driven:].any()
     with pytest.raises(ValueError, match="another config.*perturb_policy"):
-        demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_policy=policy_path,
-                     perturb_probability=0.5, **SMALL)
-    with pytest.raises(ValueError, match="perturb_probability=0: expected a probability in \\(0, 1\\]"):
-        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=policy_path, perturb_probability=0,
+        demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_probability=0.5, **driven_by,
                      **SMALL)
+    with pytest.raises(ValueError, match="perturb_probability=0: expected a probability in \\(0, 1\\]"):
+        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_probability=0, **driven_by, **SMALL)
     with pytest.raises(ValueError, match="does not exist"):
-        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=tmp_path / "none.pt", **SMALL)
+        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=tmp_path / "none.pt",
+                     load_policy=load_model, **SMALL)
+    # The benchmark loads no policy: without a loader, a policy file is refused before anything is recorded.
+    with pytest.raises(ValueError, match="perturb_policy needs load_policy.*python record.py"):
+        demos.record(tmp_path / "other", ["D"], episodes=1, perturb_policy=policy_path, **SMALL)
+    assert not (tmp_path / "other" / demos.MANIFEST).exists()
 
     class DepthPolicy:  # needs an observation the recording does not give
         observation_space = gym.spaces.Dict({"depth_static": gym.spaces.Box(0, 1, (32, 32))})
@@ -209,6 +221,26 @@ def test_bad_arguments_give_one_clear_error(argv, message, tmp_path, capsys):
     assert not (tmp_path / "out" / demos.MANIFEST).exists()
 
 
+def test_perturb_policy_needs_record_py(tmp_path, capsys, monkeypatch):
+    # python -m envs.demos has no policy loader: --perturb-policy is a usage error pointing at record.py ...
+    policy_path = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
+    argv = ["--episodes", "1", "--out", str(tmp_path / "out"), "--perturb-policy", str(policy_path)]
+    with pytest.raises(SystemExit) as exit_info:
+        demos.parse_args(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--perturb-policy needs a policy loader" in err and "run `python record.py`" in err
+    # ... which passes tempo_sb3.policies.load_model (a bad probability is refused once the policy is loaded).
+    monkeypatch.syspath_prepend(str(ROOT))
+    import record
+
+    assert record.main([*argv, "--perturb-probability", "0"]) == 1
+    assert "perturb_probability=0.0: expected a probability" in capsys.readouterr().err
+    assert record.main([*argv[:-1], str(tmp_path / "none.pt")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "out" / demos.MANIFEST).exists()
+
+
 def test_unwritable_out_is_refused_before_recording(tmp_path, capsys):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
@@ -242,7 +274,7 @@ def test_evaluate_workers_give_the_same_table(evaluate_module, tmp_path):
 
 
 def test_expert_task_without_skill_is_a_failed_subtask(evaluate_module, monkeypatch):
-    from tempo_sb3.evaluation import run_chain, summarize
+    from envs.evaluation import run_chain, summarize
 
     env = evaluate_module.make_env("D", "state", None)
     policy = evaluate_module.make_policy("expert", 0, env)

@@ -151,6 +151,27 @@ def test_colour_tasks_mention_their_colour():
                     assert not any(o in s.split() for o in others), (task, s)
 
 
+def test_colour_tasks_are_worded_alike_but_for_the_colour():
+    # What used to be generated from per-colour templates is data now: the three colours keep parallel wording.
+    for task in L.TASK_NAMES:
+        if "_red_" not in task:
+            continue
+        red = (*L.TRAIN_INSTRUCTIONS[task], L.EVAL_INSTRUCTIONS[task])
+        for colour in ("blue", "pink"):
+            other = task.replace("_red_", f"_{colour}_")
+            assert (*L.TRAIN_INSTRUCTIONS[other], L.EVAL_INSTRUCTIONS[other]) == tuple(
+                s.replace("red", colour) for s in red), other
+
+
+def test_instructions_are_read_from_the_data_file():
+    import json
+
+    table = json.loads(L.INSTRUCTIONS_FILE.read_text(encoding="utf-8"))
+    assert list(table) == list(L.TASK_NAMES)
+    assert {t: tuple(v["train"]) for t, v in table.items()} == L.TRAIN_INSTRUCTIONS
+    assert {t: v["eval"] for t, v in table.items()} == L.EVAL_INSTRUCTIONS
+
+
 # ---------------------------------------------------------------- instruction_for
 
 def test_instruction_for_eval_and_default():

@@ -49,7 +49,7 @@ def test_targets_stop_at_the_workspace_wall(script):
 
 
 def test_history_holds_the_actions_before_each_frame(script, recording):
-    from envs.demos import load_shard, read_manifest
+    from tempo_sb3.recordings import load_shard, read_manifest
 
     data = script.frames([recording])
     assert data["history"].shape == (len(data["action"]), 7 * script.HISTORY)

@@ -10,12 +10,13 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs
-from envs import demos, realworld_demos
+from envs import realworld_demos
 from envs.experts.realworld import RealWorldExpert, run_episode
 from envs.realworld import (BLOCK_SIZE, CAB_TOP, CAR_REST_Z, DRAWER_BOTTOM, DRAWER_FLOOR, EP_LEN, FITS_OPENING,
                             INSTRUCTIONS, SCENE_OBS_DIM, TARGET_CENTER, RealWorldEnv, drawer_to_world,
                             make_realworld_env)
 from envs.xarm import ROBOT_OBS_DIM
+from tempo_sb3 import recordings
 
 IDS = dict(zip(envs.REALWORLD_TASKS, envs.REALWORLD_ENV_IDS))
 NARROW = {"block_slide": 0.04, "car_retrieval": 0.03}  # well below the direct route's limits (~0.07 / ~0.10 m)
@@ -188,7 +189,7 @@ def test_recorder_writes_shards_that_iter_segments_reads(tmp_path):
                   progress=False)
     manifest = realworld_demos.record(out, **kwargs)
     assert manifest["totals"]["shards"] == 1 and manifest["totals"]["successful_segments"] == 1
-    (segment,) = list(demos.iter_segments(out, success=True))
+    (segment,) = list(recordings.iter_segments(out, success=True))
     n = segment["end"] - segment["start"]
     assert n == manifest["shards"][0]["frames"] > 0
     assert segment["scene"] == "BlockSlide-v0" and segment["task"] == "block_slide"
@@ -199,7 +200,7 @@ def test_recorder_writes_shards_that_iter_segments_reads(tmp_path):
         assert segment[key].shape == shape, key
     assert segment["rgb_static"].dtype == np.uint8 and np.abs(segment["rel_actions"]).max() <= 1.0
     assert bool(segment["perturbed"].any()) == manifest["shards"][0]["segments"][0]["perturbed"]
-    shard = demos.load_shard(out / manifest["shards"][0]["file"])
+    shard = recordings.load_shard(out / manifest["shards"][0]["file"])
     assert shard["episode"] == 0 and shard["end_reason"].startswith("drawer")
     # Rerunning resumes (nothing re-recorded); another config is refused.
     mtime = (out / manifest["shards"][0]["file"]).stat().st_mtime_ns
