@@ -1,22 +1,18 @@
-"""CALVIN's long-horizon (LH-MTLC) task chains and their initial scenes.
+"""CALVIN's long-horizon (LH-MTLC) task chain generator.
 
-The rules follow the public CALVIN evaluation code (mees/calvin):
-
-* ``calvin_models/calvin_agent/evaluation/multistep_sequences.py``: the task
-  order, categories, symbolic transition table, the 192 start states and the
-  chain sampler (``get_sequences`` / ``get_sequences_for_state2`` /
-  ``check_sequence``);
-* ``calvin_models/calvin_agent/evaluation/utils.py``: the robot/scene
-  observation for a start state (``get_env_state_for_initial_condition``) and
-  its pyhash FNV-1 seed.
+One job: the 192 symbolic start states and the chains of 5 tasks drawn for them. The rules follow
+``calvin_models/calvin_agent/evaluation/multistep_sequences.py`` in the public CALVIN evaluation code
+(mees/calvin): the task categories, the 192 start states and the chain sampler (``get_sequences`` /
+``get_sequences_for_state2`` / ``check_sequence``). The symbolic state and its transition table are
+envs/symbolic.py; the physical scene of a start state is envs/start_states.py (both re-exported here).
 
 With ``seed=None``, :func:`make_chains` reproduces CALVIN's evaluation chains
 draw for draw. Only local ``RandomState`` objects are used, so numpy's global
 RNG is never touched (CALVIN seeds the global one; legacy ``RandomState(s)``
 gives the same stream as ``np.random.seed(s)``). The 1000 benchmark chains
 need about 7 million draws (~25 s), so the generator's output for n=1000 is
-stored at the end of this file; the tests regenerate it in part, and in full
-with ``CHAINS_FULL_CHECK=1``.
+stored in envs/data/calvin_eval_chains.json; the tests regenerate it in part,
+and in full in tests/test_chains.py.
 """
 
 from __future__ import annotations
@@ -24,7 +20,6 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from envs.tasks import CALVIN_TASKS
+from envs.start_states import EVAL_ROBOT_OBS, fnv1_32, initial_scene_obs
+from envs.symbolic import CHAIN_TASK_NAMES, SYMBOLIC_KEYS, TRANSITIONS, apply_task
 
 EVAL_TABLE = Path(__file__).parent / "data" / "calvin_eval_chains.json"
 
@@ -47,16 +43,13 @@ __all__ = [
     "make_chains",
     "fnv1_32",
     "initial_scene_obs",
+    # re-exported for importers of the pre-split module (envs/symbolic.py, envs/start_states.py)
+    "TRANSITIONS",
+    "EVAL_ROBOT_OBS",
 ]
 
 CHAIN_LENGTH = 5
 NUM_EVAL_CHAINS = 1000
-
-# Order of CALVIN's ``tasks`` dict in multistep_sequences.py: np.random.choice draws from it, so the order is part
-# of what makes the evaluation chains reproducible. It is the task file's order too (tests/test_chains.py checks).
-CHAIN_TASK_NAMES: tuple[str, ...] = CALVIN_TASKS
-
-_COLORS = ("red", "blue", "pink")
 
 
 def _category_of(task: str) -> int:
@@ -79,7 +72,6 @@ def _category_of(task: str) -> int:
 TASK_CATEGORY: dict[str, int] = {t: _category_of(t) for t in CHAIN_TASK_NAMES}
 _CATEGORY: Mapping[str, int] = MappingProxyType(dict(TASK_CATEGORY))  # what the sampler uses
 
-SYMBOLIC_KEYS = ("led", "lightbulb", "slider", "drawer", "red_block", "blue_block", "pink_block", "grasped")
 
 # Values of the start-state product, in CALVIN's order (the product order fixes
 # each state's index, which is also its sampling seed).
@@ -93,127 +85,6 @@ _START_VALUES = (
     ("pink_block", ("table", "slider_right", "slider_left")),
     ("grasped", (0,)),
 )
-_INT_KEYS = frozenset({"led", "lightbulb", "grasped"})
-
-
-# --------------------------------------------------------------------------
-# Symbolic transition table
-# --------------------------------------------------------------------------
-
-
-class Branch(NamedTuple):
-    """One way a task can apply: every ``condition`` entry must hold (a frozenset
-    means "any of"), then ``effect`` overwrites those keys."""
-
-    condition: Mapping[str, object]
-    effect: Mapping[str, object]
-
-
-def _br(condition: dict, effect: dict) -> Branch:
-    return Branch(MappingProxyType(condition), MappingProxyType(effect))
-
-
-def _blk(color: str) -> str:
-    return f"{color}_block"
-
-
-_IN_SLIDER = frozenset({"slider_left", "slider_right"})
-# The slider door covers one compartment: at "right" the left one is open and
-# vice versa, so a block is reachable only in the uncovered compartment.
-_OPEN_COMPARTMENT = {"right": "slider_left", "left": "slider_right"}
-
-
-def _build_table() -> dict[str, tuple[Branch, ...]]:
-    t: dict[str, tuple[Branch, ...]] = {}
-    for verb in ("rotate", "push"):
-        for c in _COLORS:
-            for side in ("right", "left"):
-                t[f"{verb}_{c}_block_{side}"] = (_br({_blk(c): "table", "grasped": 0}, {_blk(c): "table"}),)
-    t["move_slider_left"] = (_br({"slider": "right", "grasped": 0}, {"slider": "left"}),)
-    t["move_slider_right"] = (_br({"slider": "left", "grasped": 0}, {"slider": "right"}),)
-    t["open_drawer"] = (_br({"drawer": "closed", "grasped": 0}, {"drawer": "open"}),)
-    t["close_drawer"] = (_br({"drawer": "open", "grasped": 0}, {"drawer": "closed"}),)
-    def lifted(c: str) -> dict:
-        return {_blk(c): "grasped", "grasped": 1}
-
-    for c in _COLORS:
-        t[f"lift_{c}_block_table"] = (_br({_blk(c): "table", "grasped": 0}, lifted(c)),)
-        t[f"lift_{c}_block_slider"] = tuple(
-            _br({_blk(c): slot, "slider": door, "grasped": 0}, lifted(c)) for door, slot in _OPEN_COMPARTMENT.items()
-        )
-        t[f"lift_{c}_block_drawer"] = (_br({_blk(c): "drawer", "drawer": "open", "grasped": 0}, lifted(c)),)
-    t["place_in_slider"] = tuple(
-        _br({_blk(c): "grasped", "slider": door, "grasped": 1}, {_blk(c): f"slider_{door}", "grasped": 0})
-        for c in _COLORS
-        for door in ("right", "left")
-    )
-    t["place_in_drawer"] = tuple(
-        _br({_blk(c): "grasped", "drawer": "open", "grasped": 1}, {_blk(c): "drawer", "grasped": 0}) for c in _COLORS
-    )
-    # Ordered (top, bottom) pairs; with two blocks on the table two branches
-    # match, and CALVIN then rejects the step as ambiguous.
-    pairs = list(itertools.permutations(_COLORS, 2))
-    t["stack_block"] = tuple(
-        _br(
-            {_blk(top): "grasped", _blk(bottom): "table", "grasped": 1},
-            {_blk(top): "stacked_top", _blk(bottom): "stacked_bottom", "grasped": 0},
-        )
-        for top, bottom in pairs
-    )
-    t["unstack_block"] = tuple(
-        _br(
-            {_blk(top): "stacked_top", _blk(bottom): "stacked_bottom", "grasped": 0},
-            {_blk(top): "table", _blk(bottom): "table"},
-        )
-        for top, bottom in pairs
-    )
-    for light in ("lightbulb", "led"):
-        t[f"turn_on_{light}"] = (_br({light: 0, "grasped": 0}, {light: 1}),)
-        t[f"turn_off_{light}"] = (_br({light: 1, "grasped": 0}, {light: 0}),)
-    t["push_into_drawer"] = tuple(
-        _br(
-            {
-                _blk(c): "table",
-                **{_blk(o): _IN_SLIDER for o in _COLORS if o != c},
-                "drawer": "open",
-                "grasped": 0,
-            },
-            {_blk(c): "drawer", "grasped": 0},
-        )
-        for c in _COLORS
-    )
-    assert set(t) == set(CHAIN_TASK_NAMES), sorted(set(t) ^ set(CHAIN_TASK_NAMES))
-    return {name: t[name] for name in CHAIN_TASK_NAMES}
-
-
-TRANSITIONS: Mapping[str, tuple[Branch, ...]] = MappingProxyType(_build_table())
-
-
-def _holds(state: Mapping, condition: Mapping) -> bool:
-    for key, want in condition.items():
-        have = state[key]
-        if not (have in want if isinstance(want, frozenset) else have == want):
-            return False
-    return True
-
-
-def apply_task(state: Mapping, task: str) -> dict | None:
-    """The symbolic state after ``task``, or None if it cannot be done.
-
-    As in CALVIN's ``check_sequence``, a task is done only when exactly one of
-    its branches matches; zero (precondition fails) or several (ambiguous, e.g.
-    stack_block with two free blocks on the table) give None.
-    """
-    try:
-        branches = TRANSITIONS[task]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown task {task!r}") from None
-    matches = [b for b in branches if _holds(state, b.condition)]
-    if len(matches) != 1:
-        return None
-    nxt = dict(state)
-    nxt.update(matches[0].effect)
-    return nxt
 
 
 # --------------------------------------------------------------------------
@@ -457,109 +328,6 @@ def make_chains(n: int = NUM_EVAL_CHAINS, seed: int | None = None) -> list[Chain
         )
         for k, (i, tasks) in enumerate(pairs)
     ]
-
-
-# --------------------------------------------------------------------------
-# Initial scene for a start state
-# --------------------------------------------------------------------------
-
-
-def fnv1_32(data: bytes) -> int:
-    """32-bit FNV-1 (multiply, then xor) with initial value 0, as pyhash's
-    ``fnv1_32()`` uses by default (not the standard offset basis 2166136261)."""
-    h = 0
-    for byte in bytes(data):
-        h = ((h * 16777619) & 0xFFFFFFFF) ^ byte
-    return h
-
-
-# Fixed home pose of CALVIN's evaluation reset: TCP xyz, TCP Euler, gripper
-# width, 7 arm joints, gripper action.
-EVAL_ROBOT_OBS = (
-    0.02586889, -0.2313129, 0.5712808,
-    3.09045411, -0.02908596, 1.50013585,
-    0.07999963,
-    -1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928,
-    1.0,
-)  # fmt: skip
-
-# Block positions of CALVIN's scene D, to full printed precision of utils.py.
-TABLE_SLOTS = (
-    (5.00000896e-02, -1.20000177e-01, 4.59990009e-01),
-    (2.29995412e-01, -1.19995140e-01, 4.59990010e-01),
-)
-SLIDER_SLOTS: Mapping[str, tuple[float, float, float]] = MappingProxyType(
-    {
-        "slider_left": (-2.40851662e-01, 9.24044687e-02, 4.60990009e-01),
-        "slider_right": (7.03416330e-02, 9.24044687e-02, 4.60990009e-01),
-    }
-)
-BLOCK_YAW_RANGE = (math.pi / 2 - math.pi / 8, math.pi / 2 + math.pi / 8)
-_BLOCK_OBS_START = {"red_block": 6, "blue_block": 12, "pink_block": 18}
-
-
-def _canonical_state(state: Mapping) -> dict:
-    # Plain ints and strs in SYMBOLIC_KEYS order: the hash is of their repr,
-    # so e.g. np.int64(1) or True would change the seed.
-    out = {}
-    for key in SYMBOLIC_KEYS:
-        if key not in state:
-            raise ValueError(f"state lacks {key!r}")
-        value = state[key]
-        out[key] = int(value) if key in _INT_KEYS else str(value)
-    return out
-
-
-def initial_scene_obs(initial_state: Mapping, slider_slots: Mapping | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(robot_obs (15,), scene_obs (24,))`` for a start state, as CALVIN's
-    ``get_env_state_for_initial_condition`` builds them.
-
-    ``slider_slots`` may override the ``slider_left`` / ``slider_right`` block
-    positions (scenes other than D have their compartments elsewhere).
-    """
-    state = _canonical_state(initial_state)
-    slots = dict(SLIDER_SLOTS)
-    if slider_slots is not None:
-        unknown = set(slider_slots) - set(slots)
-        if unknown:
-            raise ValueError(f"unknown slider slots {sorted(unknown)}; expected slider_left/slider_right")
-        for k, v in slider_slots.items():
-            v = tuple(float(x) for x in v)
-            if len(v) != 3:
-                raise ValueError(f"slider slot {k!r} needs 3 coordinates, got {len(v)}")
-            slots[k] = v
-    for key in _BLOCK_OBS_START:
-        if state[key] not in ("table", "slider_left", "slider_right"):
-            raise ValueError(f"{key}={state[key]!r}: a start state has blocks only on the table or in the slider")
-    if state["slider"] not in ("left", "right") or state["drawer"] not in ("open", "closed"):
-        raise ValueError(f"bad slider/drawer value in {state}")
-
-    seed = fnv1_32(str(state.values()).encode("utf-16-le"))
-    rng = np.random.RandomState(seed)
-    table = [np.array(TABLE_SLOTS[0]), np.array(TABLE_SLOTS[1])]
-    rng.shuffle(table)  # in place on the list, one draw, as in CALVIN
-
-    scene = np.zeros(24)
-    if state["slider"] == "left":
-        scene[0] = 0.28
-    if state["drawer"] == "open":
-        scene[1] = 0.22
-    if state["lightbulb"] == 1:
-        scene[3] = 0.088
-    scene[4] = state["lightbulb"]
-    scene[5] = state["led"]
-
-    table_slot = {
-        "red_block": table[0],
-        "blue_block": table[1] if state["red_block"] == "table" else table[0],
-        "pink_block": table[1],
-    }
-    # Yaws are drawn red, blue, pink, whether or not the block is on the table.
-    for key, start in _BLOCK_OBS_START.items():
-        where = state[key]
-        scene[start : start + 3] = table_slot[key] if where == "table" else slots[where]
-        scene[start + 5] = rng.uniform(*BLOCK_YAW_RANGE)
-    return np.array(EVAL_ROBOT_OBS, dtype=np.float64), scene
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ asserts the contact sets it relies on (a block resting on the table top touches 
 held block touches only the robot, ...) before the oracle is asked.
 
 Beyond the single task, a "fires" change must fire that task and no other of the 34, and a "short" change must
-fire none of them.
+fire none of them. This module holds the tasks that move a block (rotate, push, lift, place, stack, unstack,
+push_into_drawer); the doors and lights are tests/test_oracles_sim_doors_lights.py. The scene states both set
+(``put``, ``oracle_scene_obs``, ...) and their shared check are in tests/conftest.py.
 
 Notes on the replica's geometry that shape the states below:
 - a block resting on a surface must penetrate it slightly (PyBullet reports contacts at distance <= 0 only), so
@@ -27,48 +29,38 @@ import math
 
 import numpy as np
 import pytest
+from conftest import (
+    BLOCK_NAMES,
+    DOOR_LIGHT_PREFIXES,
+    DOWN_YAW,
+    EPS,
+    HALF,
+    check_oracles,
+    in_slot,
+    on_table,
+    put,
+    settle,
+)
+from conftest import oracle_scene_obs as scene_obs  # conftest's own scene_obs is the experts' one
 from scipy.spatial.transform import Rotation
 
-from envs.calvin import CalvinReplicaEnv
 from envs.robot import JOINT_LOWER, JOINT_UPPER
-from envs.scene import PLANK_TOP, TABLE_TOP
+from envs.scene import TABLE_TOP
 from envs.scene_configs import BLOCK_SIZES
 from envs.tasks import CALVIN_TASKS, completed_tasks, is_task_success
 
-from envs.chains import EVAL_ROBOT_OBS
-
-HOME = np.asarray(EVAL_ROBOT_OBS, dtype=np.float64)
-BLOCKS = ("block_red", "block_blue", "block_pink")
+BLOCK_TASKS = tuple(t for t in CALVIN_TASKS if not t.startswith(DOOR_LIGHT_PREFIXES))
 COLOURS = {"red": "block_red", "blue": "block_blue", "pink": "block_pink"}
-EPS = 1e-5  # how far a resting block is put into its support
 GRIP_SQUEEZE = 2e-4  # how far each finger is put into a held block
-SETTLE_STEPS = 40  # 1/6 s of physics at 240 Hz
-HALF = 0.02  # every block is 4 cm high and 4 cm across its narrow side
-DOWN_YAW = math.pi / 2  # block yaw (and the gripper's) in the table states: the long side along world y
-SLOT_Y = 0.0924  # compartment y of CALVIN's slider slots
 SLIDER_TILT = math.radians(60)  # grasps inside the cabinet come in 30 deg below horizontal (see module doc)
 DRAWER_Y = -0.29  # y of a block lying in the open drawer, in front of the table top's edge (y = -0.18)
 SUBSET_SCENES = ("A", "B", "C")
-SUBSET_TASKS = ("open_drawer", "lift_red_block_table", "turn_on_led", "stack_block")
+SUBSET_TASKS = ("lift_red_block_table", "stack_block")
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# envs (one per scene and test module) and state helpers
+# state helpers (the envs: conftest's ``make_env``, one per scene and test module)
 # ----------------------------------------------------------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def make_env():
-    envs = {}
-
-    def get(scene: str) -> CalvinReplicaEnv:
-        if scene not in envs:
-            envs[scene] = CalvinReplicaEnv(scene=scene, obs_mode="state")  # no reset(): set_state is enough
-        return envs[scene]
-
-    yield get
-    for env in envs.values():
-        env.close()
-
 
 def table_uid(env) -> int:
     return env.table.uid
@@ -96,44 +88,9 @@ def table_spot(env, dx: float = 0.0, y: float = -0.09) -> tuple:
     return ((lo + hi) / 2 + dx, y)
 
 
-def on_table(env, xy, yaw=DOWN_YAW) -> np.ndarray:
-    return np.array([xy[0], xy[1], TABLE_TOP + HALF - EPS, 0.0, 0.0, yaw])
-
-
-def in_slot(env, side: str, yaw=DOWN_YAW) -> np.ndarray:
-    return np.array([env.cfg.compartment_center(side), SLOT_Y, PLANK_TOP + HALF - EPS, 0.0, 0.0, yaw])
-
-
 def in_drawer(env, yaw=DOWN_YAW) -> np.ndarray:
     """Just above the open drawer's floor; settle() lets it drop onto it."""
     return np.array([env.cfg.drawer_x, DRAWER_Y, 0.318, 0.0, 0.0, yaw])
-
-
-def scene_obs(env, poses: dict, slide=0.0, drawer=0.0, button=0.0, switch=0.0, bulb=0, led=0) -> np.ndarray:
-    """CALVIN scene_obs; blocks not in ``poses`` are parked in free cabinet compartments or at the table's end."""
-    _, hi = env.cfg.spawn_x["table"]
-    parking = [in_slot(env, "slider_left"), in_slot(env, "slider_right"), on_table(env, (hi, -0.15))]
-    taken = [np.asarray(p) for p in poses.values()]
-    free = [p for p in parking if all(np.linalg.norm(p[:2] - t[:2]) > 0.12 for t in taken)]
-    obs = np.zeros(24)
-    obs[:6] = slide, drawer, button, switch, bulb, led
-    for k, name in enumerate(BLOCKS):
-        obs[6 + 6 * k: 12 + 6 * k] = poses[name] if name in poses else free.pop(0)
-    return obs
-
-
-def settle(env, steps: int = SETTLE_STEPS) -> None:
-    for _ in range(steps):
-        env.p.stepSimulation()
-    env.p.performCollisionDetection()
-
-
-def put(env, scene: np.ndarray, robot_obs: np.ndarray | None = HOME, steps: int = SETTLE_STEPS) -> dict:
-    """Set the whole state (robot at home), let it settle, return get_info()."""
-    env.set_state(robot_obs, scene)
-    if steps:
-        settle(env, steps)
-    return env.get_info()
 
 
 def block_pose(env, name: str) -> tuple[np.ndarray, float]:
@@ -234,21 +191,6 @@ def assert_rests_on(env, info: dict, name: str, *supports) -> None:
 # ----------------------------------------------------------------------------------------------------------------
 # the state changes, one builder per task: builder(env, fires) -> (start_info, end_info)
 # ----------------------------------------------------------------------------------------------------------------
-
-def _door(joint: str, start_q: float, threshold: float):
-    def build(env, fires):
-        slide = start_q if joint == "base__slide" else 0.0
-        drawer = start_q if joint == "base__drawer" else 0.0
-        start = put(env, scene_obs(env, {}, slide=slide, drawer=drawer))
-        delta = threshold + math.copysign(1.0, threshold) * (0.001 if fires else -0.001)  # 1 mm past / short
-        env.p.resetJointState(env.table.uid, env.table.joints[joint], start_q + delta)
-        env.p.performCollisionDetection()
-        end = env.get_info()
-        got = end["scene_info"]["doors"][joint]["current_state"] - start["scene_info"]["doors"][joint]["current_state"]
-        assert got == pytest.approx(delta, abs=1e-9)
-        return start, end
-    return build
-
 
 def _rotate(name: str, sign: int):
     def build(env, fires):
@@ -371,28 +313,6 @@ def _push_into_drawer(env, fires):
     return start, end
 
 
-def _press_button(env, start_led: int, fires: bool):
-    start = put(env, scene_obs(env, {}, led=start_led), steps=0)
-    assert start["scene_info"]["lights"]["led"]["logical_state"] == start_led
-    env.p.resetJointState(env.table.uid, env.table.joints["base__button"], 0.011 if fires else 0.009)
-    env.table.update_lights()
-    env.p.performCollisionDetection()
-    return start, env.get_info()
-
-
-def _move_switch(env, start_on: int, fires: bool):
-    start_q = 0.088 if start_on else 0.0
-    start = put(env, scene_obs(env, {}, switch=start_q, bulb=start_on), steps=0)
-    env.table.update_lights()
-    assert env.get_info()["scene_info"]["lights"]["lightbulb"]["logical_state"] == start_on
-    # on: 0 -> 0.046 (fires) / 0.040 (short); off: 0.088 -> 0.040 (fires) / 0.046 (short)
-    end_q = {(0, True): 0.046, (0, False): 0.040, (1, True): 0.040, (1, False): 0.046}[start_on, fires]
-    env.p.resetJointState(env.table.uid, env.table.joints["base__switch"], end_q)
-    env.table.update_lights()
-    env.p.performCollisionDetection()
-    return start, env.get_info()
-
-
 def _build_cases() -> dict:
     cases = {}
     for colour, name in COLOURS.items():
@@ -402,18 +322,10 @@ def _build_cases() -> dict:
         cases[f"push_{colour}_block_left"] = _push(name, -1)
         for surface in ("table", "slider", "drawer"):
             cases[f"lift_{colour}_block_{surface}"] = _lift(name, surface)
-    cases["move_slider_left"] = lambda env, fires: _door("base__slide", 0.0, 0.15)(env, fires)
-    cases["move_slider_right"] = lambda env, fires: _door("base__slide", env.cfg.slide_max, -0.15)(env, fires)
-    cases["open_drawer"] = _door("base__drawer", 0.0, 0.12)
-    cases["close_drawer"] = _door("base__drawer", 0.22, -0.12)
     cases["place_in_slider"] = _place("slider")
     cases["place_in_drawer"] = _place("drawer")
     cases["stack_block"] = _stack
     cases["unstack_block"] = _unstack
-    cases["turn_on_lightbulb"] = lambda env, fires: _move_switch(env, 0, fires)
-    cases["turn_off_lightbulb"] = lambda env, fires: _move_switch(env, 1, fires)
-    cases["turn_on_led"] = lambda env, fires: _press_button(env, 0, fires)
-    cases["turn_off_led"] = lambda env, fires: _press_button(env, 1, fires)
     cases["push_into_drawer"] = _push_into_drawer
     return cases
 
@@ -421,31 +333,21 @@ def _build_cases() -> dict:
 CASES = _build_cases()
 
 
-def check(task: str, start: dict, end: dict, fires: bool) -> None:
-    done = completed_tasks(start, end)
-    if fires:
-        assert is_task_success(task, start, end)
-        assert done == {task}, f"{task}: expected only it to fire, got {sorted(done)}"
-    else:
-        assert not is_task_success(task, start, end)
-        assert done == set(), f"{task} (just short): expected nothing to fire, got {sorted(done)}"
-
-
 # ----------------------------------------------------------------------------------------------------------------
 # tests
 # ----------------------------------------------------------------------------------------------------------------
 
-def test_cases_cover_all_34_tasks():
-    assert len(CALVIN_TASKS) == 34
-    assert set(CASES) == set(CALVIN_TASKS)
+def test_cases_cover_the_block_tasks():
+    assert len(CALVIN_TASKS) == 34 and len(BLOCK_TASKS) == 26
+    assert set(CASES) == set(BLOCK_TASKS)
 
 
 @pytest.mark.parametrize("fires", [True, False], ids=["fires", "short"])
-@pytest.mark.parametrize("task", CALVIN_TASKS)
+@pytest.mark.parametrize("task", BLOCK_TASKS)
 def test_oracle_in_sim_scene_d(make_env, task, fires):
     env = make_env("D")
     start, end = CASES[task](env, fires)
-    check(task, start, end, fires)
+    check_oracles(task, start, end, fires)
 
 
 @pytest.mark.parametrize("fires", [True, False], ids=["fires", "short"])
@@ -454,53 +356,7 @@ def test_oracle_in_sim_scene_d(make_env, task, fires):
 def test_oracle_in_sim_other_scenes(make_env, scene, task, fires):
     env = make_env(scene)
     start, end = CASES[task](env, fires)
-    check(task, start, end, fires)
-
-
-@pytest.mark.parametrize("fires", [True, False], ids=["fires", "short"])
-@pytest.mark.parametrize("task,light,before,after", [
-    ("turn_on_lightbulb", 4, 0, 1), ("turn_off_lightbulb", 4, 1, 0),
-    ("turn_on_led", 5, 0, 1), ("turn_off_led", 5, 1, 0),
-])
-def test_light_oracles_via_set_state(make_env, task, light, before, after, fires):
-    """The lights' logical state written through scene_obs[4] / [5] (switch and button left where they are)."""
-    env = make_env("D")
-    scene = scene_obs(env, {})
-    scene[light] = before
-    start = put(env, scene, steps=0)
-    scene[light] = after if fires else before
-    env.set_state(None, scene)
-    end = env.get_info()
-    check(task, start, end, fires)
-
-
-def test_led_toggles_on_each_rising_edge_of_the_button(make_env):
-    env = make_env("D")
-    button = env.table.joints["base__button"]
-    infos = [put(env, scene_obs(env, {}), steps=0)]
-
-    def led_after(q):
-        env.p.resetJointState(env.table.uid, button, q)
-        env.table.update_lights()
-        infos.append(env.get_info())
-        return infos[-1]["scene_info"]["lights"]["led"]["logical_state"]
-
-    assert led_after(0.011) == 1  # press: on
-    assert led_after(0.02) == 1  # still pressed: no second toggle
-    assert led_after(0.009) == 1  # released below the midpoint: no change
-    assert led_after(0.011) == 0  # pressed again: off
-    assert is_task_success("turn_on_led", infos[0], infos[1])
-    assert is_task_success("turn_on_led", infos[0], infos[3]) and not is_task_success("turn_on_led", infos[0], infos[4])
-    assert is_task_success("turn_off_led", infos[1], infos[4])
-
-
-def test_set_state_with_pressed_button_does_not_toggle(make_env):
-    """A state restored with the button already pressed is synced, not counted as a new press (CALVIN HEAD)."""
-    env = make_env("D")
-    start = put(env, scene_obs(env, {}, button=0.015), steps=0)
-    env.table.update_lights()
-    assert env.get_info()["scene_info"]["lights"]["led"]["logical_state"] == 0
-    assert not is_task_success("turn_on_led", start, env.get_info())
+    check_oracles(task, start, end, fires)
 
 
 def test_physics_keeps_a_settled_stack_and_a_block_in_the_drawer(make_env):
@@ -508,10 +364,10 @@ def test_physics_keeps_a_settled_stack_and_a_block_in_the_drawer(make_env):
     env = make_env("D")
     for builder in (_stack, _push_into_drawer):
         start, end = builder(env, True)
-        before = {n: pos(end, n) for n in BLOCKS}
+        before = {n: pos(end, n) for n in BLOCK_NAMES}
         settle(env, 120)
         after = env.get_info()
-        for n in BLOCKS:
+        for n in BLOCK_NAMES:
             assert np.linalg.norm(pos(after, n) - before[n]) < 1e-3, n
         assert completed_tasks(start, after) == completed_tasks(start, end)
 

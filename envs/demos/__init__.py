@@ -13,7 +13,7 @@ Per-task demonstrations (e.g. CALVIN-style "60 demonstrations per task")::
 Policy-driven ("DAgger") play data needs a policy loader, which the benchmark does not have: ``python record.py``
 takes the same arguments plus ``--perturb-policy POLICY.pt``.
 
-One job per module: ``recorder`` (episodes, demonstrations, ``record``), ``perturbation`` (how the expert is
+One job per module: ``episodes`` (one play episode or demonstration), ``recorder`` (a recording, ``record``), ``perturbation`` (how the expert is
 perturbed, ``PolicyDriver``), ``format`` (shards and manifest, written atomically), ``cli`` (the command line).
 """
 
@@ -22,10 +22,10 @@ from envs.demos.format import (FORMAT, FRAME_KEYS, MANIFEST, Episode, Segment, a
                                read_manifest, shard_name, write_manifest, write_shard)
 from envs.demos.perturbation import (IDLE_ACTION, IDLE_STEPS, NOISE_ONSET, NOISE_STD, NOISE_STEPS, POLICY_STEPS,
                                      PUSH_SPEED, Perturbation, PolicyDriver, drive_expert, perturbed_action)
-from envs.demos.recorder import (MAX_ATTEMPTS, MAX_PREREQUISITES, SCENES, TrainStarts, feasible_tasks, keyed_rng,
-                                 prerequisite_paths, record, record_episodes, record_play_episode, record_task_demo,
-                                 resume_recording, run_segment, side_effects, stream_seed, validate,
-                                 with_side_effects)
+from envs.demos.episodes import (MAX_ATTEMPTS, MAX_PREREQUISITES, SCENES, TrainStarts, feasible_tasks, keyed_rng,
+                                 prerequisite_paths, record_play_episode, record_task_demo, run_segment,
+                                 side_effects, stream_seed, with_side_effects)
+from envs.demos.recorder import record, record_episodes, resume_recording, validate
 
 __all__ = [
     "FORMAT", "FRAME_KEYS", "IDLE_ACTION", "IDLE_STEPS", "MANIFEST", "MAX_ATTEMPTS", "MAX_PREREQUISITES",
