@@ -12,7 +12,7 @@ RNG is never touched (CALVIN seeds the global one; legacy ``RandomState(s)``
 gives the same stream as ``np.random.seed(s)``). The 1000 benchmark chains
 need about 7 million draws (~25 s), so the generator's output for n=1000 is
 stored in envs/data/calvin_eval_chains.json; the tests regenerate it in part,
-and in full in tests/test_chains.py.
+and in full in tests/envs/test_chains.py.
 """
 
 from __future__ import annotations
@@ -285,7 +285,7 @@ def _train_pairs(n: int, seed: int) -> tuple[tuple[int, tuple[int, ...]], ...]:
 
 def _load_eval_table() -> tuple[tuple[int, tuple[int, ...]], ...]:
     """envs/data/calvin_eval_chains.json: _generate_eval_pairs(1000), in CALVIN's order, as state index + names
-    (written by ``python -m envs.chains``; tests/test_chains.py regenerates it in full)."""
+    (written by ``python -m envs.chains``; tests/envs/test_chains.py regenerates it in full)."""
     rows = json.loads(EVAL_TABLE.read_text())
     index = {name: t for t, name in enumerate(CHAIN_TASK_NAMES)}
     return tuple((int(r["state"]), tuple(index[name] for name in r["tasks"])) for r in rows)

@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 # Order of CALVIN's ``tasks`` dict in multistep_sequences.py: np.random.choice draws from it, so the order is part
-# of what makes the evaluation chains reproducible. It is the task file's order too (tests/test_chains.py checks).
+# of what makes the evaluation chains reproducible. It is the task file's order too (tests/envs/test_chains.py checks).
 CHAIN_TASK_NAMES: tuple[str, ...] = CALVIN_TASKS
 
 _COLORS = ("red", "blue", "pink")

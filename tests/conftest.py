@@ -1,4 +1,4 @@
-"""State builders shared by the scripted-expert tests (tests/test_experts_*.py): envs, evaluation chains, start
+"""State builders shared by the scripted-expert tests (tests/envs/experts/test_experts_*.py): envs, evaluation chains, start
 states set through ``set_state`` (test set-up writes the state; the expert only acts), and running the expert on the
 current subtask until its oracle fires. Also ``load_experiment``, for the tests of experiments/ scripts."""
 
@@ -134,7 +134,7 @@ __all__ = ["BLOCK_Z", "EP_LEN", "SLIDER_BLOCK_Z", "SLOT_Y", "find_chain", "run_e
 
 
 # ================================================================================================================
-# Appended: hand-built oracle infos (no simulator), shared by tests/test_tasks_table.py and tests/test_oracles.py
+# Appended: hand-built oracle infos (no simulator), shared by tests/envs/test_tasks_table.py and tests/envs/test_oracles.py
 # ================================================================================================================
 
 from scipy.spatial.transform import Rotation  # noqa: E402
@@ -196,7 +196,7 @@ def make_info(**changes) -> dict:
 
 # ================================================================================================================
 # Appended: CALVIN states set directly in the simulator for the oracles, and the "fires only this task / nothing"
-# check, shared by tests/test_oracles_sim.py and tests/test_oracles_sim_doors_lights.py. Those modules use the
+# check, shared by tests/envs/test_oracles_sim.py and tests/envs/test_oracles_sim_doors_lights.py. Those modules use the
 # ``make_env`` fixture above. ``scene_obs`` and ``BLOCKS`` above are the experts' ones, hence the names here.
 # ================================================================================================================
 
@@ -211,8 +211,8 @@ EPS = 1e-5  # how far a resting block is put into its support
 SETTLE_STEPS = 40  # 1/6 s of physics at 240 Hz
 HALF = 0.02  # every block is 4 cm high and 4 cm across its narrow side
 DOWN_YAW = math.pi / 2  # block yaw (and the gripper's) in the table states: the long side along world y
-# The doors-and-lights family (tests/test_oracles_sim_doors_lights.py); every other task moves a block
-# (tests/test_oracles_sim.py).
+# The doors-and-lights family (tests/envs/test_oracles_sim_doors_lights.py); every other task moves a block
+# (tests/envs/test_oracles_sim.py).
 DOOR_LIGHT_PREFIXES = ("move_slider_", "open_", "close_", "turn_")
 
 

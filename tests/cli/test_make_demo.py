@@ -9,7 +9,7 @@ import pytest
 
 from tempo_sb3 import TEMPO
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()

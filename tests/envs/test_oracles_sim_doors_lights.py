@@ -1,5 +1,5 @@
 """The CALVIN oracles of the doors and lights (slider, drawer, switch and lightbulb, button and LED), in the real
-PyBullet simulation of the replica; the tasks that move a block are tests/test_oracles_sim.py, whose module
+PyBullet simulation of the replica; the tasks that move a block are tests/envs/test_oracles_sim.py, whose module
 docstring describes the method. The scene states (``put``, ``oracle_scene_obs``) and the check that a "fires"
 change fires that task and no other of the 34, and a "short" change none of them, are in tests/conftest.py.
 """

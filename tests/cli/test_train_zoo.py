@@ -13,7 +13,7 @@ import yaml
 import envs  # noqa: F401
 from tempo_sb3 import TEMPO, VLAPolicy
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "zoo_configs").glob("*.yml"))
 
 

@@ -9,7 +9,7 @@ held block touches only the robot, ...) before the oracle is asked.
 
 Beyond the single task, a "fires" change must fire that task and no other of the 34, and a "short" change must
 fire none of them. This module holds the tasks that move a block (rotate, push, lift, place, stack, unstack,
-push_into_drawer); the doors and lights are tests/test_oracles_sim_doors_lights.py. The scene states both set
+push_into_drawer); the doors and lights are tests/envs/test_oracles_sim_doors_lights.py. The scene states both set
 (``put``, ``oracle_scene_obs``, ...) and their shared check are in tests/conftest.py.
 
 Notes on the replica's geometry that shape the states below:

@@ -15,7 +15,7 @@ from tempo_sb3.policies import load_model
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _config(recording, out, **overrides) -> SFTConfig:

@@ -2,7 +2,7 @@
 validate_tasks).
 
 Everything runs on hand-built info dicts (no simulator; the builder is in tests/conftest.py). Each check kind at
-its thresholds is tests/test_oracles.py.
+its thresholds is tests/envs/test_oracles.py.
 """
 
 from __future__ import annotations

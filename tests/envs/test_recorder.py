@@ -15,7 +15,7 @@ from envs.demos import recorder
 from envs.experts import SKILLS, ScriptedExpert
 from tempo_sb3 import recordings
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMALL = dict(static_resolution=32, gripper_resolution=32, subtasks_per_episode=2, progress=False)
 
 
