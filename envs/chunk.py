@@ -74,14 +74,6 @@ class ActionHistory(gym.Wrapper):
         return {**obs, PREVIOUS_ACTIONS: self.history.copy()}
 
 
-def actions_before(actions: np.ndarray, length: int, earlier: np.ndarray | None = None) -> np.ndarray:
-    """(T, length, 7): for each of the T recorded ``actions``, the ``length`` executed before it, oldest first, as
-    ``ActionHistory`` shows them; ``earlier`` are the ``length`` actions before the first (default zeros: a reset)."""
-    earlier = np.zeros((length, actions.shape[1]), actions.dtype) if earlier is None else earlier
-    lead = np.concatenate([earlier, actions])
-    return np.lib.stride_tricks.sliding_window_view(lead[:-1], length, axis=0).transpose(0, 2, 1)
-
-
 def action_history_length(observation_space: spaces.Space) -> int:
     """How many previous actions an observation space holds (``ActionHistory``; 0 for CALVIN's own)."""
     inner = getattr(observation_space, "spaces", {})

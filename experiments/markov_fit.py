@@ -28,10 +28,9 @@ from rich.table import Table
 from torch import nn
 
 from envs.checks import positive_int
-from envs.chunk import actions_before
 from envs.language import TRAIN_INSTRUCTIONS
 from envs.robot import MAX_REL_ORN, MAX_REL_POS, WORKSPACE_HIGH, WORKSPACE_LOW, wrap_angle
-from tempo_sb3.recordings import load_shard, read_manifest
+from tempo_sb3.recordings import actions_before, load_shard, read_manifest
 
 TASKS = sorted(TRAIN_INSTRUCTIONS)
 GROUPS = {"all": slice(0, 7), "translation": slice(0, 3), "rotation": slice(3, 6), "gripper": slice(6, 7)}

@@ -25,7 +25,7 @@ from tempo_sb3.buffers import add_transition, latent_buffer, layout_size, sample
 from tempo_sb3.checks import positive_int
 from tempo_sb3.demo_replay import demo_buffers
 from tempo_sb3.policies import VLAPolicy, load_model
-from tempo_sb3.recipe import SWITCHES, Recipe, resolve_recipe
+from tempo_sb3.recipe import Recipe, resolve_recipe
 from tempo_sb3.recordings import is_recording
 from tempo_sb3.td3_loop import Batch, LoopConfig, TD3Loop
 
@@ -279,13 +279,12 @@ class LatentCollector(OffPolicyAlgorithm):
         self.replay_buffer = self.buffers[self.loop_names[0]]
 
 
-RECIPE_SWITCHES = SWITCHES  # the keywords (and YAML keys) a LatentCollector takes besides its signature's
-
-
 def _check_task_set(task_set, env) -> frozenset | None:
     """``task_set`` as a set of the env's task names (``env.tasks``, what its steps' ``info["task"]`` name)."""
     if task_set is None:
         return None
+    if env is None:
+        raise ValueError(f"task_set {task_set!r} needs an env to check its tasks against")
     tasks = [task_set] if isinstance(task_set, str) else list(task_set)
     try:
         declared = tuple(env.get_attr("tasks")[0])

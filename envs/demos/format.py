@@ -1,7 +1,7 @@
 """The recording format the recorder writes: a folder of ``manifest.json`` and one compressed shard per episode.
 
 Storage: one compressed shard per episode (``shard_000123.npz``, written to a temporary file then renamed) and
-``manifest.json`` (config, per shard: file, episode, scene, seed, frames, bytes, segments), rewritten atomically
+``manifest.json`` (config, per shard: file, episode, scene, frames, bytes, end_reason, start, segments), rewritten atomically
 after each shard. Rerunning the same command resumes: shards listed in the manifest and present on disk are kept,
 the others recorded. Episode i is seeded from (seed, i) alone, so resumed data equals an uninterrupted run; a larger
 ``--episodes`` extends a recording. A manifest written under another config (or another set of skills) is refused.
