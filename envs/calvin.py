@@ -19,8 +19,8 @@ from gymnasium import spaces
 from envs.chains import Chain, initial_scene_obs, make_chains
 from envs.language import LANG_DIM, TRAIN_INSTRUCTIONS, embed_instruction, instruction_for
 from envs.replica_env import ReplicaEnv
-from envs.robot import Panda
-from envs.scene import SLIDER_BLOCK_Z, PlayTable, contacts
+from envs.robot import ACTION_REFERENCES, Panda
+from envs.scene import LAYOUT_PARTS, SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
 from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
 from envs.tasks import CALVIN_TASKS, is_task_success, validate_tasks
@@ -58,6 +58,8 @@ class CalvinReplicaEnv(ReplicaEnv):
         chains: str = "train",
         render_mode: str | None = None,
         instructions: str = "eval",
+        action_reference: str = "target",
+        layout_obs: bool = False,
     ):
         self.cfg = scene_config(scene)
         self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
@@ -67,12 +69,18 @@ class CalvinReplicaEnv(ReplicaEnv):
         # instruction; not CALVIN's protocol, a diagnostic of how much a policy loses to unseen wording
         self.eval_instructions = _choice("instructions", instructions, INSTRUCTION_SETS)
         self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
+        # True: the observation also holds "layout_obs", where the table's parts stand (PlayTable.layout_observation,
+        # envs.scene.LAYOUT_PARTS); not CALVIN's observation
+        if not isinstance(layout_obs, (bool, np.bool_)):
+            raise ValueError(f"layout_obs={layout_obs!r}: expected True or False")
+        self.layout_obs = bool(layout_obs)
         static_resolution = check_resolution("static_resolution", static_resolution)
         gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
 
         self.p = make_client()
         self.table = PlayTable(self.p, self.cfg)
-        self.robot = Panda(self.p)
+        # what a relative action is added to: the commanded target (CALVIN's default), the TCP, or the clamped target
+        self.robot = Panda(self.p, action_reference=_choice("action_reference", action_reference, ACTION_REFERENCES))
         self._base_state = self.p.saveState()
         self.static_camera = Camera(self.p, static_resolution, STATIC_CAMERA["fov"], STATIC_CAMERA["near"],
                                     STATIC_CAMERA["far"])
@@ -86,6 +94,8 @@ class CalvinReplicaEnv(ReplicaEnv):
         if self.obs_mode == "rgb":
             obs["rgb_static"] = spaces.Box(0, 255, (static_resolution, static_resolution, 3), np.uint8)
             obs["rgb_gripper"] = spaces.Box(0, 255, (gripper_resolution, gripper_resolution, 3), np.uint8)
+        if self.layout_obs:
+            obs["layout_obs"] = spaces.Box(-np.inf, np.inf, (3 * len(LAYOUT_PARTS),), np.float32)
         self.observation_space = spaces.Dict(obs)
         if self.action_mode == "relative":
             self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
@@ -266,12 +276,15 @@ def render_static(camera, pose: dict) -> np.ndarray:
 
 def observation(env, scene, render: bool) -> dict:
     """The replica's observation, shared by every env built like it: ``robot_obs`` from ``env.robot``, ``scene_obs``
-    from ``scene``, ``lang``, and with ``render`` the static (``env.render_static()``) and the wrist camera."""
+    from ``scene``, ``lang``, and with ``render`` the static (``env.render_static()``) and the wrist camera; with the
+    env's ``layout_obs`` also ``layout_obs`` from ``scene.layout_observation()``."""
     obs = {
         "robot_obs": env.robot.observation().astype(np.float32),
         "scene_obs": scene.observation().astype(np.float32),
         "lang": env._lang.copy(),
     }
+    if getattr(env, "layout_obs", False):  # CalvinReplicaEnv's opt-in; the real-robot envs have none
+        obs["layout_obs"] = scene.layout_observation().astype(np.float32)
     if render:
         obs["rgb_static"] = env.render_static()
         obs["rgb_gripper"] = env.gripper_camera.render(*env.robot.gripper_camera_pose())

@@ -7,8 +7,15 @@ The arm is pybullet_data's ``franka_panda/panda.urdf`` with three changes, writt
   ``panda_longer_finger.urdf``; at CALVIN's home joints the TCP pose then equals CALVIN's home TCP pose;
 - a ``gripper_cam`` link fixed to the hand, as in CALVIN's robot config.
 
-Control follows ``calvin_env/robot/robot.py``: relative actions accumulate on a target pose (0.02 m and 0.05 rad per
-unit), IK with null-space limits on the TCP, joint targets clipped and sent as position control.
+Control follows ``calvin_env/robot/robot.py``: a relative action (0.02 m and 0.05 rad per unit) moves a target pose,
+IK with null-space limits on the TCP, joint targets clipped and sent as position control. What the action is added
+to, ``action_reference``:
+- ``"target"`` (CALVIN's default, ``use_target_pose=True``): the commanded target, which integrates the actions and
+  which ``robot_obs`` does not hold;
+- ``"tcp"`` (CALVIN's ``use_target_pose=False``): the measured TCP, the pose in ``robot_obs``; the next target is
+  then a function of the observation and the action alone;
+- ``"clamped"`` (TACO-RL's ``RLRobot``): the commanded target, clamped to one step (0.02 m, 0.05 rad per axis)
+  around the measured TCP, so that the hidden part of the state is at most one step.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE, FINGER_MAX_VELOCITY = 2.0, 200.0, 1.0
 # The target TCP position stays inside this box over the table, cabinet and open drawer. CALVIN sets no bound; an
 # unbounded target drifts out of reach under random actions and the arm then flails (an extension, documented).
 WORKSPACE_LOW, WORKSPACE_HIGH = np.array((-0.45, -0.42, 0.30)), np.array((0.45, 0.20, 0.80))
+ACTION_REFERENCES = ("target", "tcp", "clamped")
 GRIPPER_CAMERA = {"xyz": (-0.1, 0.0, 0.0), "rpy": (1.3, 0.0, -1.57)}
 
 _WHITE, _GREY = "0.92 0.92 0.92 1", "0.25 0.25 0.27 1"
@@ -120,8 +128,10 @@ class Panda(Arm):
 
     joint_lower, joint_upper = JOINT_LOWER, JOINT_UPPER
 
-    def __init__(self, bullet, base_position=BASE_POSITION):
-        self.p = bullet
+    def __init__(self, bullet, base_position=BASE_POSITION, action_reference: str = "target"):
+        if action_reference not in ACTION_REFERENCES:
+            raise ValueError(f"action_reference={action_reference!r}: expected one of {list(ACTION_REFERENCES)}")
+        self.p, self.action_reference = bullet, action_reference
         self.uid = bullet.loadURDF(
             str(light_panda_urdf()), base_position, (0, 0, 0, 1), useFixedBase=True
         )
@@ -173,9 +183,20 @@ class Panda(Arm):
 
     # --- control -----------------------------------------------------------------------------------------------
     def apply_relative_action(self, action: np.ndarray) -> None:
-        """CALVIN's rel_actions: accumulate on the target pose (use_target_pose), then IK and gripper."""
-        self.target_pos = np.clip(self.target_pos + action[:3] * MAX_REL_POS, WORKSPACE_LOW, WORKSPACE_HIGH)
-        self.target_orn = wrap_angle(self.target_orn + action[3:6] * MAX_REL_ORN)
+        """CALVIN's rel_actions: move the target pose from ``action_reference`` (module docstring), then IK and gripper."""
+        delta_pos, delta_orn = action[:3] * MAX_REL_POS, action[3:6] * MAX_REL_ORN
+        if self.action_reference == "target":
+            position, euler = self.target_pos + delta_pos, self.target_orn + delta_orn
+        else:
+            tcp, tcp_euler = self.tcp_pose()
+            if self.action_reference == "tcp":
+                position, euler = tcp + delta_pos, tcp_euler + delta_orn
+            else:
+                lead = np.clip(self.target_pos + delta_pos - tcp, -MAX_REL_POS, MAX_REL_POS)
+                turn = np.clip(wrap_angle(self.target_orn + delta_orn - tcp_euler), -MAX_REL_ORN, MAX_REL_ORN)
+                position, euler = tcp + lead, tcp_euler + turn
+        self.target_pos = np.clip(position, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self.target_orn = wrap_angle(euler)
         self._move_to(self.target_pos, self.target_orn, action[6])
 
     def apply_absolute_action(self, position, euler, gripper) -> None:

@@ -32,7 +32,17 @@ DRAWER_KNOB = ((0.0, -DRAWER_SIZE[1] / 2 - 0.03, 0.03), (0.02, 0.06, 0.02))  # s
 SLIDE_HANDLE_SIZE = (0.016, 0.025, 0.05)  # on the door's front; its x offset depends on the scene
 SWITCH_LEVER = ((0.0, -0.0175, 0.0), (0.03, 0.035, 0.02))
 SWITCH_COLUMN_TOP = 0.50  # low, so that a hand pushing the lever passes above it
+BUTTON_TOP = (0.0, 0.0, 0.01)  # top face of the button's cylinder (0.02 long, centred on its link frame)
 ARTICULATED = ("base__slide", "base__drawer", "base__button", "base__switch")  # scene_obs[0:4] order
+LAYOUT_PARTS = ("drawer_handle", "slide_handle", "button_top", "switch_lever", "led", "lightbulb")
+"""The parts ``PlayTable.layout_observation()`` reports, in its order: the world position (x, y, z) of each, 18
+numbers. Drawer handle: the knob's centre (moves with the drawer); slide handle: the sliding door's handle centre
+(moves with the door); button top: its top face's centre (moves down as it is pressed); switch lever: the lever's
+centre (moves with the switch); LED and light bulb: their centres (fixed). Where they stand differs between scenes
+A-D (envs/scene_configs.py), which CALVIN's ``scene_obs`` never says. Orientations are left out: every part's
+link frame is the world's in all four scenes (the table stands at the origin unrotated, every joint of
+``build_table_urdf`` has rpy 0 and the prismatic joints only translate; the switch's tilted axis moves the lever
+along a slant without turning it), and each part's shape is the same in every scene."""
 BLOCK_FRICTION = dict(lateralFriction=0.7, spinningFriction=0.001)
 
 
@@ -95,7 +105,8 @@ def build_table_urdf(cfg: SceneConfig) -> UrdfBuilder:
     ], mass=4.23, inertia=(0.05, 0.05, 0.05))
     urdf.joint("base__drawer", "prismatic", "base_link", "drawer_link", (cfg.drawer_x, -0.18 + d / 2, floor),
                axis=(0, -1, 0), limits=(0, DRAWER_MAX))
-    urdf.link("button_link", [("cylinder", (0, 0, 0), (0.022, 0.02), dark)], mass=0.154, inertia=(1e-4,) * 3)
+    urdf.link("button_link", [("cylinder", (0, 0, 0), (0.022, 2 * BUTTON_TOP[2]), dark)], mass=0.154,
+              inertia=(1e-4,) * 3)
     urdf.joint("base__button", "prismatic", "base_link", "button_link", cfg.button, axis=(0, 0, -1),
                limits=(0, BUTTON_MAX))
     urdf.link("switch_link", [("box", *SWITCH_LEVER, grey)],
@@ -141,6 +152,15 @@ class PlayTable:
             uid = bullet.loadURDF(str(block_urdf(color, cfg.block_sizes[color]).write()), (0, 0, 1))
             bullet.changeDynamics(uid, -1, **BLOCK_FRICTION)
             self.blocks[f"block_{color}"] = uid
+        # LAYOUT_PARTS -> (link, point in the link's frame)
+        self.part_points = {
+            "drawer_handle": ("drawer_link", DRAWER_KNOB[0]),
+            "slide_handle": ("slide_link", slide_handle_center(cfg)),
+            "button_top": ("button_link", BUTTON_TOP),
+            "switch_lever": ("switch_link", SWITCH_LEVER[0]),
+            "led": ("led_link", (0.0, 0.0, 0.0)),
+            "lightbulb": ("light_link", (0.0, 0.0, 0.0)),
+        }
         self.lights = {"lightbulb": 0, "led": 0}
         self._button_was_pressed = False
         self._apply_joint_friction()
@@ -157,6 +177,22 @@ class PlayTable:
         """Positions of the slider, drawer, button and switch, read in one call."""
         states = self.p.getJointStates(self.uid, self._articulated)
         return dict(zip(ARTICULATED, (s[0] for s in states)))
+
+    # --- where the parts are ------------------------------------------------------------------------------------
+    def link_point(self, link: str, local) -> np.ndarray:
+        """World position of a point given in a table link's frame (the URDF joint frame, which moves with q)."""
+        state = self.p.getLinkState(self.uid, self.links[link], computeForwardKinematics=True)
+        pos, _ = self.p.multiplyTransforms(state[4], state[5], local, (0, 0, 0, 1))
+        return np.array(pos)
+
+    def part_position(self, part: str) -> np.ndarray:
+        """Current world position of one of ``LAYOUT_PARTS`` (float64, 3)."""
+        return self.link_point(*self.part_points[part])
+
+    def layout_observation(self) -> np.ndarray:
+        """The world positions of ``LAYOUT_PARTS``, in that order (float64, 18): what a frozen perception module
+        would report of the table's layout. Not CALVIN's; the env's ``layout_obs=True`` adds it."""
+        return np.concatenate([self.part_position(part) for part in LAYOUT_PARTS])
 
     # --- lights ------------------------------------------------------------------------------------------------
     def update_lights(self) -> None:

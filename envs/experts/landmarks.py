@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.scene import DRAWER_KNOB, SWITCH_LEVER, slide_handle_center
-
 BLOCK_COLORS = ("red", "blue", "pink")
 
 
@@ -28,25 +26,24 @@ def block_size(env, color: str) -> np.ndarray:
 
 def table_link_point(env, link: str, local) -> np.ndarray:
     """World position of a point given in a table link's frame (the URDF joint frame, which moves with q)."""
-    state = env.p.getLinkState(env.table.uid, env.table.links[link], computeForwardKinematics=True)
-    pos, _ = env.p.multiplyTransforms(state[4], state[5], local, (0, 0, 0, 1))
-    return np.array(pos)
+    return env.table.link_point(link, local)
 
 
+# The handles the experts aim at are parts of the layout observation: one home, PlayTable.part_position.
 def drawer_knob(env) -> np.ndarray:
-    return table_link_point(env, "drawer_link", DRAWER_KNOB[0])
+    return env.table.part_position("drawer_handle")
 
 
 def slide_handle(env) -> np.ndarray:
-    return table_link_point(env, "slide_link", slide_handle_center(env.cfg))
+    return env.table.part_position("slide_handle")
 
 
 def switch_lever(env) -> np.ndarray:
-    return table_link_point(env, "switch_link", SWITCH_LEVER[0])
+    return env.table.part_position("switch_lever")
 
 
 def button_top(env) -> np.ndarray:
-    return table_link_point(env, "button_link", (0.0, 0.0, 0.01))
+    return env.table.part_position("button_top")
 
 
 def held_block(env) -> str | None:
