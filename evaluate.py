@@ -41,14 +41,24 @@ DEFAULT_OBS_MODE = {"random": "rgb", "expert": "state", "model": "state"}
 DEFAULT_ACTION_CHUNK = {"random": 10, "expert": 1, "model": 10}  # the expert acts every control step
 
 
-class ExpertPolicy:
-    """``ScriptedExpert`` under the protocol: a subtask without a skill raises ``SubtaskUnsupported``."""
+EXPERTS = ("scripted", "markov")
 
-    def __init__(self, env, reference: str | None = None):
+
+class ExpertPolicy:
+    """``ScriptedExpert`` (or, ``kind="markov"``, ``MarkovExpert``) under the protocol: a subtask without a skill
+    raises ``SubtaskUnsupported``."""
+
+    def __init__(self, env, reference: str | None = None, kind: str = "scripted"):
         from envs.experts import SKILLS, ScriptedExpert
+        from envs.experts.markov import SKILLS as MARKOV_SKILLS
+        from envs.experts.markov import MarkovExpert
         from envs.experts.policy import RECORDING_REFERENCE
 
-        self.env, self.skills, self.expert = env.unwrapped, SKILLS, ScriptedExpert(env, reference=reference or RECORDING_REFERENCE)
+        self.env = env.unwrapped
+        if kind == "markov":
+            self.skills, self.expert = MARKOV_SKILLS, MarkovExpert(env)
+        else:
+            self.skills, self.expert = SKILLS, ScriptedExpert(env, reference=reference or RECORDING_REFERENCE)
 
     def reset(self) -> None:
         try:
@@ -56,20 +66,21 @@ class ExpertPolicy:
         except ValueError as error:  # ScriptedExpert.reset's signal for a task without a skill
             if self.env.task in self.skills:
                 raise
-            raise SubtaskUnsupported(f"no scripted skill for {self.env.task!r}") from error
+            raise SubtaskUnsupported(f"no expert skill for {self.env.task!r}") from error
 
     def __call__(self, obs):
         return self.expert(obs)
 
 
 def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None,
-             instructions: str = "eval", action_history: int = 0) -> gym.Env:
+             instructions: str = "eval", action_history: int = 0, action_reference: str = "target") -> gym.Env:
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
-                    instructions=instructions, action_history=action_history, **(resolutions or {}))
+                    instructions=instructions, action_history=action_history, action_reference=action_reference,
+                    **(resolutions or {}))
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
-                expert_reference: str | None = None):
+                expert_reference: str | None = None, expert: str = "scripted"):
     """``model``: a saved VLAPolicy's path, or the policy itself (``tempo_sb3.policies.load_model``)."""
     if name == "model":
         from envs.evaluation import ChunkPolicy
@@ -78,7 +89,7 @@ def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: b
         label = str(model) if isinstance(model, (str, Path)) else "the policy"
         return ChunkPolicy(load_model(model), env, seed=seed, deterministic=deterministic, name=label)
     if name == "expert":
-        return ExpertPolicy(env, expert_reference)
+        return ExpertPolicy(env, expert_reference, expert)
     return RandomPolicy(env.action_space, seed=seed, per_chain=True)
 
 
@@ -91,6 +102,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--expert-reference", choices=REFERENCES, default=None,
                         help="expert: compute actions from the TCP in robot_obs (the default) or from the commanded "
                              "target pose (CALVIN's use_target_pose, hidden from robot_obs)")
+    parser.add_argument("--expert", choices=EXPERTS, default="scripted",
+                        help="expert: the scripted expert, or the Markov expert (each action a function of the "
+                             "observation; a subtask it has no skill for fails and is listed)")
+    parser.add_argument("--action-reference", choices=("target", "tcp", "clamped"), default="target",
+                        help="the env's option: what a relative action is added to, the commanded target (CALVIN's "
+                             "default), the measured TCP, or the target clamped to a step around it (envs/robot.py)")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
                         help="a real-robot replica instead of CALVIN: success over --trials episodes")
@@ -136,9 +153,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--instructions is for CALVIN's chains; the real-robot replicas have one instruction each")
     if args.env is not None and args.policy == "expert":
         parser.error("the real-robot experts have their own command: python -m envs.experts.realworld")
+    if args.expert != "scripted" and args.policy != "expert":
+        parser.error(f"--expert {args.expert} is for --policy expert")
+    if args.expert_reference is not None and args.expert == "markov":
+        parser.error("--expert-reference is the scripted expert's; the Markov expert computes from the observation")
     if args.expert_reference is not None and args.policy != "expert":
         parser.error(f"--expert-reference {args.expert_reference} is for --policy expert")
-    if args.policy == "expert" and args.expert_reference is None:
+    if args.policy == "expert" and args.expert == "scripted" and args.expert_reference is None:
         from envs.experts.policy import RECORDING_REFERENCE
 
         args.expert_reference = RECORDING_REFERENCE
@@ -187,16 +208,18 @@ def main(argv=None) -> int:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
-                          args.instructions, getattr(args, "action_history", 0)),
+                          args.instructions, getattr(args, "action_history", 0), args.action_reference),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
-                          model=args.loaded_model, expert_reference=args.expert_reference),
+                          model=args.loaded_model, expert_reference=args.expert_reference, expert=args.expert),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
     summary = summarize(results)
     summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
                    obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions,
-                   **({"expert_reference": args.expert_reference} if args.policy == "expert" else {}))
+                   action_reference=args.action_reference,
+                   **({"expert": args.expert} if args.policy == "expert" else {}),
+                   **({"expert_reference": args.expert_reference} if args.expert_reference else {}))
     console = Console()
     print_summary(summary, console)
     if args.instructions == "train":

@@ -18,6 +18,9 @@ import numpy as np
 
 MANIFEST = "manifest.json"
 FRAME_KEYS = ("rgb_static", "rgb_gripper", "robot_obs", "scene_obs", "rel_actions", "perturbed")
+# Held by some recordings: the expert's own action at every frame (a Markov expert's label, also where a policy or
+# noise drove) and the layout observation (where the table's parts stand).
+OPTIONAL_FRAME_KEYS = ("expert_actions", "layout_obs")
 
 
 def is_recording(directory) -> bool:
@@ -50,7 +53,8 @@ def load_shard(path) -> dict:
 
 def iter_segments(directory, tasks: Sequence[str] | None = None, success: bool | None = None) -> Iterator[dict]:
     """Every segment of a recording, in shard order: its manifest fields (task, instruction, success, perturbed,
-    also, start, end), ``scene``, ``shard``, and its frames (FRAME_KEYS sliced to [start, end)). ``tasks`` / ``success``
+    also, start, end), ``scene``, ``shard``, and its frames (FRAME_KEYS, and the OPTIONAL_FRAME_KEYS the shard holds,
+    sliced to [start, end)). ``tasks`` / ``success``
     filter; shards without a matching segment are not read."""
     directory = Path(directory)
     wanted = None if tasks is None else set(tasks)
@@ -63,7 +67,8 @@ def iter_segments(directory, tasks: Sequence[str] | None = None, success: bool |
         shard = load_shard(directory / entry["file"])
         for seg in shard["segments"]:
             if keep(seg):
-                frames = {key: shard[key][seg["start"]:seg["end"]] for key in FRAME_KEYS}
+                frames = {key: shard[key][seg["start"]:seg["end"]] for key in (*FRAME_KEYS, *OPTIONAL_FRAME_KEYS)
+                          if key in shard}
                 yield {**seg, "scene": shard["scene"], "shard": entry["file"], **frames}
 
 

@@ -44,6 +44,16 @@ def parse_args(argv=None, load_policy: Callable | None = None, prog: str = PROG)
                         help="what the expert computes its actions from: the TCP in robot_obs (default) or the "
                              "commanded target pose (CALVIN's use_target_pose, hidden from robot_obs; what the "
                              "recorder used before the TCP became its default)")
+    parser.add_argument("--expert", choices=("scripted", "markov"), default="scripted",
+                        help="the scripted expert (every task) or the Markov expert (each action a function of the "
+                             "observation; the tasks it has skills for; it also labels every frame)")
+    parser.add_argument("--action-reference", choices=("target", "tcp", "clamped"), default="target",
+                        help="the env's option: what a relative action is added to (envs/robot.py)")
+    parser.add_argument("--layout-obs", action="store_true",
+                        help="the env's option: record where the table's parts stand (layout_obs) too")
+    parser.add_argument("--dagger", action="store_true",
+                        help="with --expert markov and --perturb-policy: true DAgger, the policy drives its segments "
+                             "whole and the expert labels every frame it visits")
     parser.add_argument("--perturb-policy", type=Path, default=None,
                         help="a saved VLAPolicy (policy.pt) that drives the first 10-60 steps of some segments; the "
                              "expert then takes over from where it left the scene (its steps are flagged perturbed)"
@@ -62,14 +72,18 @@ def parse_args(argv=None, load_policy: Callable | None = None, prog: str = PROG)
         parser.error("--task needs --demos (demonstrations per task)")
     if args.perturb_policy is None and (args.perturb_no_prelude or args.perturb_probability != 0.5):
         parser.error("--perturb-probability and --perturb-no-prelude go with --perturb-policy")
+    if args.dagger and (args.expert != "markov" or args.perturb_policy is None):
+        parser.error("--dagger needs --expert markov and --perturb-policy (the policy that drives)")
     if args.perturb_policy is not None and load_policy is None:
         parser.error(f"--perturb-policy needs a policy loader, which {prog} does not have: run `python record.py` "
                      f"with the same arguments instead")
     try:
         from envs.experts import SKILLS
+        from envs.experts.markov import SKILLS as MARKOV_SKILLS
 
         validate(args.scenes, args.episodes, args.seed, args.static_resolution, args.gripper_resolution,
-                 args.subtasks_per_episode, args.noise, args.task, args.demos, frozenset(SKILLS))
+                 args.subtasks_per_episode, args.noise, args.task, args.demos,
+                 frozenset(MARKOV_SKILLS if args.expert == "markov" else SKILLS))
         check_out_dir(args.out)
     except ValueError as error:
         parser.error(str(error))
@@ -87,7 +101,8 @@ def main(argv=None, load_policy: Callable | None = None, prog: str = PROG) -> in
                           args.gripper_resolution, args.subtasks_per_episode, args.noise, args.task, args.demos,
                           progress=not args.no_progress, expert_reference=args.expert_reference,
                           perturb_policy=args.perturb_policy, perturb_probability=args.perturb_probability,
-                          perturb_prelude=not args.perturb_no_prelude, load_policy=load_policy)
+                          perturb_prelude=not args.perturb_no_prelude, load_policy=load_policy, expert=args.expert,
+                          action_reference=args.action_reference, layout_obs=args.layout_obs, dagger=args.dagger)
     except (ValueError, RuntimeError) as error:  # e.g. a folder holding another config; a task never succeeding
         print(f"error: {error}", file=sys.stderr)
         return 1

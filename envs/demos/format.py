@@ -9,7 +9,9 @@ the others recorded. Episode i is seeded from (seed, i) alone, so resumed data e
 Shard keys, T frames (frame t = the observation before action t, and that action): ``rgb_static`` (T, S, S, 3)
 uint8, ``rgb_gripper`` (T, G, G, 3) uint8, ``robot_obs`` (T, 15) float32, ``scene_obs`` (T, 24) float32,
 ``rel_actions`` (T, 7) float32 (CALVIN's name for the 7-D relative action, as executed: clipped to [-1, 1]),
-``perturbed`` (T,) bool; per segment ``seg_start``, ``seg_end`` (frame range [start, end)), ``seg_task``,
+``perturbed`` (T,) bool; with the Markov expert also ``expert_actions`` (T, 7) float32, the expert's own action at
+every frame, the executed one or not (what DAgger trains on), and with the env's ``layout_obs`` option
+``layout_obs`` (T, 18) float32 (envs/scene.py's ``LAYOUT_PARTS``); per segment ``seg_start``, ``seg_end`` (frame range [start, end)), ``seg_task``,
 ``seg_instruction``, ``seg_success``, ``seg_perturbed``, ``seg_also`` (comma-joined); and ``scene``, ``episode``,
 ``end_reason``, ``start_stream`` / ``start_index`` (the training chain it started from, see
 ``recorder.TrainStarts``). Segments are contiguous: the observation after a segment's last action is the next
@@ -31,6 +33,7 @@ import numpy as np
 FORMAT = 1
 MANIFEST = "manifest.json"
 FRAME_KEYS = ("rgb_static", "rgb_gripper", "robot_obs", "scene_obs", "rel_actions", "perturbed")
+OPTIONAL_FRAME_KEYS = {"expert_actions": 7, "layout_obs": 18}  # key -> width; a shard holds one for all frames or not
 
 
 # --- one episode in memory -----------------------------------------------------------------------------------------
@@ -52,18 +55,25 @@ class Episode:
                  gripper_resolution: int):
         self.scene, self.index, self.start, self.start_state = scene, index, start, start_state
         self.resolutions = static_resolution, gripper_resolution
-        self.frames: dict[str, list] = {key: [] for key in FRAME_KEYS}
+        self.frames: dict[str, list] = {key: [] for key in (*FRAME_KEYS, *OPTIONAL_FRAME_KEYS)}
         self.segments: list[Segment] = []
         self.end_reason = ""
 
     def __len__(self) -> int:
         return len(self.frames["rel_actions"])
 
-    def add(self, obs: dict, action: np.ndarray, perturbed: bool) -> None:
+    def add(self, obs: dict, action: np.ndarray, perturbed: bool, expert_action: np.ndarray | None = None) -> None:
+        """One frame: the observation, the executed action, whether it was perturbed, and (Markov expert) the
+        expert's own action there."""
         for key in ("rgb_static", "rgb_gripper", "robot_obs", "scene_obs"):
             self.frames[key].append(obs[key])
         self.frames["rel_actions"].append(action)
         self.frames["perturbed"].append(perturbed)
+        for key, value in (("expert_actions", expert_action), ("layout_obs", obs.get("layout_obs"))):
+            if value is not None:
+                self.frames[key].append(value)
+        if len({len(self.frames[k]) for k in ("rel_actions", *OPTIONAL_FRAME_KEYS) if self.frames[k]}) > 1:
+            raise ValueError("an optional frame key (expert_actions, layout_obs) must be given at every frame or never")
 
     def arrays(self) -> dict[str, np.ndarray]:
         s, g = self.resolutions
@@ -75,6 +85,9 @@ class Episode:
             dtype = dtypes.get(key, np.float32)
             values = self.frames[key]
             out[key] = np.asarray(values, dtype=dtype) if values else np.zeros((0, *empty[key]), dtype)
+        for key in OPTIONAL_FRAME_KEYS:
+            if self.frames[key]:
+                out[key] = np.asarray(self.frames[key], dtype=np.float32)
         segs = self.segments
         out.update(
             seg_start=np.array([x.start for x in segs], np.int64), seg_end=np.array([x.end for x in segs], np.int64),

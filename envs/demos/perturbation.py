@@ -10,8 +10,10 @@ Policy-driven segments ("DAgger"): given a policy (``--perturb-policy POLICY.pt`
 mode), a share ``--perturb-probability`` of the segments is first driven by that policy for 10-60 steps (flagged as
 perturbed) before the expert takes over: the expert's corrections then start from the states the policy itself
 reaches, which is what DAgger gathers (here the expert takes over rather than labelling the policy's own steps). The
-expert starts its skill over, prelude included, unless ``--perturb-no-prelude`` makes it take over mid-skill. The
-benchmark loads no policy itself: ``PolicyDriver`` takes a loaded one (anything with SB3's ``predict`` and an
+expert starts its skill over, prelude included, unless ``--perturb-no-prelude`` makes it take over mid-skill. With
+``--dagger`` (true DAgger, Markov expert only) a driven segment is the policy's from its first step to its last, and
+the expert labels every frame it visits (``expert_actions`` in the shard); a driven segment's frames are flagged
+perturbed (what ran was not the expert's), and its success is the policy's. The benchmark loads no policy itself: ``PolicyDriver`` takes a loaded one (anything with SB3's ``predict`` and an
 ``observation_space``).
 """
 
@@ -56,11 +58,12 @@ class PolicyDriver:
     labelling. ``policy`` has SB3's ``predict`` and an ``observation_space`` whose keys the recording's observation
     holds (a state VLAPolicy, or an rgb one at the recording's resolutions); its chunks are played one row a step."""
 
-    def __init__(self, policy, probability: float, prelude: bool = True):
+    def __init__(self, policy, probability: float, prelude: bool = True, whole_segment: bool = False):
         if isinstance(probability, bool) or not isinstance(probability, (int, float)) or not 0 < probability <= 1:
             raise ValueError(f"perturb_probability={probability!r}: expected a probability in (0, 1]")
         self.policy, self.probability, self.rows = policy, float(probability), []
         self.prelude = bool(prelude)  # False: the expert takes over mid-skill, without opening and rising first
+        self.whole_segment = bool(whole_segment)  # DAgger: the policy drives the whole segment, the expert labels
         self.keys = list(policy.observation_space.spaces)
 
     def check(self, observation_space) -> None:
@@ -89,7 +92,8 @@ class Perturbation:
         self.driver = None
         if driver is not None and rng.random() < driver.probability:  # drawn only with a driver: old data unchanged
             self.driver, self.active, self.onset = driver, True, 0
-            self.length, self.push = int(rng.integers(POLICY_STEPS[0], POLICY_STEPS[1] + 1)), False
+            self.length = EP_LEN if driver.whole_segment else int(rng.integers(POLICY_STEPS[0], POLICY_STEPS[1] + 1))
+            self.push = False
             driver.reset()
             return
         self.active = bool(rng.random() < probability)
@@ -109,13 +113,16 @@ def drive_expert(env, expert, obs: dict, noise_plan: Perturbation, rng: np.rando
                  episode: Episode | None, idle_steps: int | None = None) -> tuple[bool, bool]:
     """Step the (perturbed) expert from ``obs`` until the env terminates (success) or truncates, EP_LEN steps
     pass, or, with ``idle_steps``, its arm has stood still that long (the skill ended or stalled without the
-    oracle firing). Each step's frame goes to ``episode`` (None: not recorded). Returns (success, perturbed_any)."""
+    oracle firing). Each step's frame goes to ``episode`` (None: not recorded), with a Markov expert (one that
+    ``labels``: its action is a function of the frame) its own action there too. Returns (success, perturbed_any)."""
     perturbed_any, idle = False, 0
+    labels = getattr(expert, "labels", False)
     for step in range(EP_LEN):
         perturbed = noise_plan.covers(step)
-        action = perturbed_action(noise_plan, perturbed, expert, obs, rng)
+        label = np.clip(expert(obs), -1.0, 1.0).astype(np.float32) if labels else None
+        action = label if labels and not perturbed else perturbed_action(noise_plan, perturbed, expert, obs, rng)
         if episode is not None:
-            episode.add(obs, action, perturbed)
+            episode.add(obs, action, perturbed, label)
         perturbed_any |= perturbed
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:

@@ -66,7 +66,7 @@ def validate(scenes, episodes, seed, static_resolution, gripper_resolution, subt
             raise ValueError(f"unknown task {task!r}; expected one of the 34 CALVIN tasks or 'all'")
     missing = [t for t in tasks if t not in skills]
     if missing:
-        raise ValueError(f"no scripted skill yet for task(s) {missing}")
+        raise ValueError(f"no skill yet for task(s) {missing} in the chosen expert")
     if len(set(tasks)) != len(tasks):
         raise ValueError(f"tasks repeat: {list(tasks)}")
     if episodes is not None:
@@ -75,9 +75,12 @@ def validate(scenes, episodes, seed, static_resolution, gripper_resolution, subt
     return scenes, tasks
 
 
-def _make_env(scene: str, static_resolution: int, gripper_resolution: int):
+EXPERTS = ("scripted", "markov")  # envs.experts.ScriptedExpert, envs.experts.markov.MarkovExpert
+
+
+def _make_env(scene: str, static_resolution: int, gripper_resolution: int, **env_options):
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode="rgb", static_resolution=static_resolution,
-                    gripper_resolution=gripper_resolution, chains="train").unwrapped
+                    gripper_resolution=gripper_resolution, chains="train", **env_options).unwrapped
 
 
 def _progress(disable: bool):
@@ -96,7 +99,8 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
            noise: float = 0.3, tasks: Sequence[str] | str | None = None, demos: int | None = None,
            progress: bool = True, expert_reference: str | None = None, perturb_policy: str | Path | None = None,
            perturb_probability: float = 0.5, perturb_prelude: bool = True,
-           load_policy: Callable[[str | Path], object] | None = None) -> dict:
+           load_policy: Callable[[str | Path], object] | None = None, expert: str = "scripted",
+           action_reference: str = "target", layout_obs: bool = False, dagger: bool = False) -> dict:
     """Record (or resume) a play recording (``episodes``) or per-task demonstrations (``tasks``, ``demos``) in
     ``out``; returns the manifest. See the module docstring. ``expert_reference``: what the expert computes its
     actions from (``envs.experts.motion``): the TCP in view ("tcp", the expert's default), or the commanded target
@@ -104,22 +108,39 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
     ``perturb_probability`` of the play segments (``PolicyDriver``), loaded with ``load_policy`` (path -> an object
     with SB3's ``predict`` and an ``observation_space``; the benchmark has no loader of its own, ``python record.py``
     passes the library's); the config keeps the first 16 hex digits of the file's sha256, so a resume with another
-    policy file is refused. ``perturb_prelude=False``: the expert then takes over without its prelude."""
+    policy file is refused. ``perturb_prelude=False``: the expert then takes over without its prelude.
+
+    ``expert="markov"``: the Markov expert (``envs.experts.markov``, the tasks it has skills for), which also labels
+    every frame (``expert_actions``); ``dagger=True`` (with it and a ``perturb_policy``): the policy drives its
+    segments whole and the expert labels what it visits. ``action_reference`` and ``layout_obs``: the env's options
+    (envs/robot.py, envs/scene.py); ``layout_obs`` frames are recorded too. Non-default values enter the config."""
     from envs.experts import SKILLS, ScriptedExpert
+    from envs.experts.markov import SKILLS as MARKOV_SKILLS
+    from envs.experts.markov import MarkovExpert
     from envs.experts.motion import REFERENCES
     from envs.experts.policy import RECORDING_REFERENCE
 
+    if expert not in EXPERTS:
+        raise ValueError(f"expert={expert!r}: expected one of {list(EXPERTS)}")
+    if dagger and (expert != "markov" or perturb_policy is None):
+        raise ValueError("dagger needs expert='markov' (an expert that can label frames it did not drive) and a "
+                         "perturb_policy (the policy that drives)")
     expert_reference = RECORDING_REFERENCE if expert_reference is None else expert_reference
     if expert_reference not in REFERENCES:
         raise ValueError(f"expert_reference must be one of {list(REFERENCES)}, got {expert_reference!r}")
-    skills = frozenset(SKILLS)
+    skills = frozenset(MARKOV_SKILLS if expert == "markov" else SKILLS)
+    env_options = dict(action_reference=action_reference, layout_obs=layout_obs)
     scenes, tasks = validate(scenes, episodes, seed, static_resolution, gripper_resolution, subtasks_per_episode,
                              noise, tasks, demos, skills)
     out = check_out_dir(out)
     config = _config(scenes, seed, static_resolution, gripper_resolution, subtasks_per_episode, noise, tasks, demos,
                      skills)
-    if expert_reference != "target":  # only then: recordings made before the option resume as they are
+    if expert == "markov":  # options enter the config only when set: recordings made before them resume as they are
+        config["expert"] = expert
+    elif expert_reference != "target":
         config["expert_reference"] = expert_reference
+    config.update({k: v for k, v in (("action_reference", action_reference), ("layout_obs", bool(layout_obs)),
+                                     ("dagger", bool(dagger))) if v not in ("target", False)})
     driver = None
     if perturb_policy is not None:
         if tasks is not None:
@@ -127,7 +148,7 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
         if load_policy is None:
             raise ValueError("perturb_policy needs load_policy (path -> policy): the benchmark loads no policy "
                              "itself; record with `python record.py --perturb-policy ...`, which passes one")
-        driver = PolicyDriver(load_policy(perturb_policy), perturb_probability, perturb_prelude)
+        driver = PolicyDriver(load_policy(perturb_policy), perturb_probability, perturb_prelude, whole_segment=dagger)
         digest = hashlib.sha256(Path(perturb_policy).read_bytes()).hexdigest()[:16]
         config["perturb_policy"] = dict(sha256=digest, probability=float(perturb_probability),
                                         **({} if perturb_prelude else {"prelude": False}))
@@ -142,15 +163,16 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
             task, demo = tasks[i // demos], i % demos
             scene = scenes[demo % len(scenes)]
         if scene not in envs_by_scene:
-            env = _make_env(scene, *resolutions)
+            env = _make_env(scene, *resolutions, **env_options)
             if driver is not None:
                 driver.check(env.observation_space)
-            envs_by_scene[scene] = (env, ScriptedExpert(env, reference=expert_reference), TrainStarts(env))
-        env, expert, starts = envs_by_scene[scene]
+            agent = MarkovExpert(env) if expert == "markov" else ScriptedExpert(env, reference=expert_reference)
+            envs_by_scene[scene] = (env, agent, TrainStarts(env))
+        env, agent, starts = envs_by_scene[scene]
         if tasks is None:
-            return scene, record_play_episode(env, expert, starts, scene, i, seed, subtasks_per_episode, noise, skills,
+            return scene, record_play_episode(env, agent, starts, scene, i, seed, subtasks_per_episode, noise, skills,
                                               resolutions, driver)
-        return scene, record_task_demo(env, expert, starts, scene, i, task, demo, demos, seed, noise, skills,
+        return scene, record_task_demo(env, agent, starts, scene, i, task, demo, demos, seed, noise, skills,
                                        resolutions)
 
     try:

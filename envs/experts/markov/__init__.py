@@ -11,20 +11,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.experts.markov import articulated
+from envs.experts.markov import articulated, blocks, cabinet, pick_place
 from envs.experts.markov.view import View
 
-SKILLS = {**articulated.SKILLS}
+SKILLS = {**articulated.SKILLS, **blocks.SKILLS, **cabinet.SKILLS, **pick_place.SKILLS}
 
 
 class MarkovExpert:
     """``expert(obs) -> action (7,)`` for the env's current subtask; ``env`` is a CalvinReplica env (wrapped or not)."""
 
+    labels = True  # its action is a function of the frame: the recorder may ask it at frames it did not drive
+
     def __init__(self, env):
         self.env = env.unwrapped
 
-    def reset(self) -> None:
-        """Nothing to plan; checks that the current subtask has a skill."""
+    def reset(self, prelude: bool = True) -> None:
+        """Nothing to plan; checks that the current subtask has a skill. (``prelude`` is the scripted expert's
+        option; a Markov skill gets clear of whatever the last subtask left by its own rules.)"""
         self.skill()
 
     def skill(self):
