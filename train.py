@@ -164,6 +164,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     sft.add_argument("--lang-noise", type=float, default=0.0,
                      help="norm of Gaussian noise on the (unit) instruction embedding, so held-out paraphrases land "
                           "among the training ones (0: off)")
+    sft.add_argument("--targets", choices=("executed", "expert"), default="executed",
+                     help="what a frame is trained toward: the actions as executed (successful segments, perturbed "
+                          "chunks left out) or the Markov expert's label at every frame (recordings made with "
+                          "--expert markov, e.g. DAgger rounds)")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
@@ -213,7 +217,7 @@ def main(argv=None) -> int:
     config = SFTConfig(demos=[str(d) for d in args.demos], out=str(args.out), backbone=args.backbone,
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
                        lr_schedule=args.lr_schedule, lang_noise=args.lang_noise, action_history=args.action_history,
-                       paraphrases=args.paraphrases,
+                       paraphrases=args.paraphrases, targets=args.targets,
                        policy_kwargs=args.policy_kwargs, save_every=args.save_freq, seed=args.seed,
                        threads=args.threads)
     try:

@@ -36,6 +36,7 @@ IMAGE_KEYS = ("rgb_static", "rgb_gripper")
 UNNAMED_RECORDING_ENV = "CalvinReplica-D-v0"  # what a recording that names no env was made in (CALVIN's scenes)
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
 LR_SCHEDULES = ("constant", "cosine")
+TARGETS = ("executed", "expert")
 
 
 @dataclass
@@ -57,6 +58,7 @@ class SFTConfig:
     lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
     action_history: int = 0  # > 0: the policy also sees the last N actions sent (the env's action_history); state only
     paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
+    targets: str = "executed"  # or "expert": the Markov expert's label at every frame (DAgger), see DemoDataset
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -70,6 +72,8 @@ class SFTConfig:
             positive_int(name, getattr(self, name))
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.targets not in TARGETS:
+            raise ValueError(f"targets must be one of {list(TARGETS)}, got {self.targets!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not 0 <= self.min_lr_ratio <= 1:
@@ -117,24 +121,37 @@ def recording_env_id(directories: Sequence[str | Path]) -> str:
 
 
 class DemoDataset:
-    """All usable frames of one or more recordings, in memory, with their target chunks."""
+    """All usable frames of one or more recordings, in memory, with their target chunks.
+
+    ``targets="executed"``: the module docstring's samples (successful segments, the actions as executed, frames
+    whose chunk holds a perturbation left out). ``targets="expert"``: the recording's ``expert_actions`` (a Markov
+    expert's action at every frame, also where a policy or noise drove, as under DAgger), so every frame of every
+    segment is a sample, successful or not; a failed segment's last frames, whose chunk would run past its end,
+    are left out (no oracle ended it there, so "hold still" is no label)."""
 
     def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
-                 paraphrases: int | None = None, env=None):
+                 paraphrases: int | None = None, env=None, targets: str = "executed"):
         """``env``: where the tasks' training instructions and their embeddings come from; None: an env of the
         recordings' own id (``recording_env_id``)."""
+        if targets not in TARGETS:
+            raise ValueError(f"targets must be one of {list(TARGETS)}, got {targets!r}")
+        labelled = targets == "expert"
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
         columns = {k: [] for k in keys + ([PREVIOUS_ACTIONS] if action_history else [])}
         shard, shard_end, before = None, 0, np.zeros((action_history, 7), np.float32)
-        targets, tasks, scenes = [], [], []
+        chunks, tasks, scenes = [], [], []
         self.n_segments = 0
         self.task_names: list[str] = []
         for directory in directories:
             if not Path(directory).is_dir():
                 raise ValueError(f"demonstration folder {directory} does not exist")
-            for seg in iter_segments(directory, success=True):
+            for seg in iter_segments(directory, success=None if labelled else True):
                 n = seg["end"] - seg["start"]
-                actions = seg["rel_actions"]
+                actions = seg["rel_actions"]  # as executed: what the action history shows
+                if labelled and "expert_actions" not in seg:
+                    raise ValueError(f"{seg['shard']} of {directory} holds no expert_actions: targets='expert' needs "
+                                     f"a recording made with the Markov expert (--expert markov)")
+                labels = seg["expert_actions"] if labelled else actions
                 if action_history:  # the actions executed before each frame, across the shard's earlier segments
                     if (directory, seg["shard"]) != shard:
                         shard, shard_end, before = (directory, seg["shard"]), 0, np.zeros_like(before)
@@ -143,26 +160,30 @@ class DemoDataset:
                                          f"{seg['start']}, after a gap; its action history is unknown")
                     history = actions_before(actions, action_history, before)
                     shard_end, before = seg["end"], np.concatenate([before, actions])[-action_history:]
-                padded = np.concatenate([actions, np.tile(np.r_[np.zeros(6), actions[-1, 6]], (chunk - 1, 1))])
+                padded = np.concatenate([labels, np.tile(np.r_[np.zeros(6), labels[-1, 6]], (chunk - 1, 1))])
                 perturbed = np.concatenate([seg["perturbed"], np.zeros(chunk - 1, bool)])
                 window = np.lib.stride_tricks.sliding_window_view(np.arange(n + chunk - 1), chunk)[:n]
-                keep = ~perturbed[window].any(axis=1)
+                if not labelled:
+                    keep = ~perturbed[window].any(axis=1)
+                else:
+                    keep = np.ones(n, bool) if seg["success"] else window[:, -1] < n
                 if not keep.any():
                     continue
                 for k in keys:
                     columns[k].append(seg[k][keep])
                 if action_history:
                     columns[PREVIOUS_ACTIONS].append(np.ascontiguousarray(history[keep], np.float32))
-                targets.append(padded[window[keep]].astype(np.float32))
+                chunks.append(padded[window[keep]].astype(np.float32))
                 if seg["task"] not in self.task_names:
                     self.task_names.append(seg["task"])
                 tasks.append(np.full(int(keep.sum()), self.task_names.index(seg["task"]), np.int16))
                 scenes += [seg["scene"]] * int(keep.sum())
                 self.n_segments += 1
-        if not targets:
-            raise ValueError(f"no successful demonstration frames in {list(map(str, directories))}")
+        if not chunks:
+            raise ValueError(f"no {'labelled' if labelled else 'successful demonstration'} frames in "
+                             f"{list(map(str, directories))}")
         self.obs = {k: np.concatenate(v) for k, v in columns.items()}
-        self.actions = np.concatenate(targets)
+        self.actions = np.concatenate(chunks)
         self.tasks = np.concatenate(tasks)
         self.scenes = np.array(scenes)
         # every training instruction of every recorded task, embedded once: (n_tasks, n_paraphrases, 384); a task
@@ -295,8 +316,9 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     config_path = out / CONFIG
     if config_path.exists():
         previous = json.loads(config_path.read_text())
-        mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed")
-                      if previous.get(k, 0 if k == "action_history" else None) != asdict(config)[k]}
+        defaults = {"action_history": 0, "targets": "executed"}  # what runs made before these settings had
+        mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed", "targets")
+                      if previous.get(k, defaults.get(k)) != asdict(config)[k]}
         if mismatched:
             raise ValueError(f"{out} holds a run with other settings ({sorted(mismatched)}); use a new --out")
     config_path.write_text(json.dumps({**asdict(config), "demos": list(map(str, config.demos))}, indent=2))
@@ -304,7 +326,8 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     th.manual_seed(config.seed)
 
     env_id = recording_env_id(config.demos)
-    dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history, config.paraphrases)
+    dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history, config.paraphrases,
+                          targets=config.targets)
     observation_space, action_space = env_spaces(
         env_id, config.backbone, config.chunk,
         *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64),

@@ -3,6 +3,7 @@ recorder's frame-by-frame labels (``expert_actions``), also under true DAgger.""
 
 from __future__ import annotations
 
+import functools
 import json
 
 import gymnasium as gym
@@ -17,13 +18,18 @@ from envs.experts.markov.view import View
 from tempo_sb3 import recordings
 
 
-def _start(task: str):
-    """A training chain's start state whose first subtask is ``task`` (every task that opens a chain has one)."""
-    for seed in range(20):
+@functools.lru_cache(maxsize=None)
+def _first_task_starts() -> dict:
+    """A training chain's start state for each task that opens one (the tasks that need a held block never do)."""
+    starts = {}
+    for seed in range(3):
         for chain in make_chains(1920, seed=seed):
-            if chain.tasks[0] == task:
-                return chain.initial_state
-    return None
+            starts.setdefault(chain.tasks[0], chain.initial_state)
+    return starts
+
+
+def _start(task: str):
+    return _first_task_starts().get(task)
 
 
 TASKS_WITH_STARTS = [t for t in sorted(SKILLS) if _start(t) is not None]
@@ -99,14 +105,21 @@ class ScriptedPolicy:
         return chunk, None
 
 
-def test_dagger_records_the_policy_and_labels_every_visited_frame(tmp_path):
+@pytest.fixture(scope="module")
+def dagger_recording(tmp_path_factory):
+    """One DAgger episode of one subtask, driven whole by ``ScriptedPolicy``, labelled by the Markov expert."""
+    root = tmp_path_factory.mktemp("dagger")
+    demos.record(root / "rec", ["D"], episodes=1, seed=1, noise=0.0, static_resolution=32, gripper_resolution=32,
+                 subtasks_per_episode=1, progress=False, expert="markov", action_reference="clamped",
+                 layout_obs=True, dagger=True, perturb_policy=_policy_file(root), perturb_probability=1.0,
+                 load_policy=lambda path: ScriptedPolicy())
+    return root / "rec"
+
+
+def test_dagger_records_the_policy_and_labels_every_visited_frame(dagger_recording):
     """True DAgger: the policy drives whole segments; each frame's ``expert_actions`` is the Markov expert's action
     for that very frame (recomputed from the stored observation), and the executed actions are the policy's."""
-    out = tmp_path / "dagger"
-    demos.record(out, ["D"], episodes=1, seed=1, noise=0.0, static_resolution=32, gripper_resolution=32,
-                 subtasks_per_episode=2, progress=False, expert="markov", action_reference="clamped",
-                 layout_obs=True, dagger=True, perturb_policy=_policy_file(tmp_path), perturb_probability=1.0,
-                 load_policy=lambda path: ScriptedPolicy())
+    out = dagger_recording
     config = json.loads((out / "manifest.json").read_text())["config"]
     assert config["dagger"] and config["expert"] == "markov" and config["action_reference"] == "clamped"
     segment = next(recordings.iter_segments(out))
@@ -149,3 +162,21 @@ def test_dagger_needs_the_markov_expert_and_a_policy(tmp_path):
     with pytest.raises(ValueError, match="expert="):
         demos.record(tmp_path / "b", ["D"], episodes=1, expert="oracle", progress=False)
     assert not (tmp_path / "a" / "manifest.json").exists()
+
+
+def test_sft_trains_toward_the_expert_labels_of_a_dagger_recording(dagger_recording):
+    """targets="expert": every frame of every segment (the policy drove them all, and some failed) is a sample, and
+    its target chunk is the expert's labels; targets="executed" finds no unperturbed frame there."""
+    from tempo_sb3.sft import DemoDataset
+
+    out = dagger_recording
+    segment = next(recordings.iter_segments(out))
+    dataset = DemoDataset([out], "state", chunk=10, targets="expert")
+    n = len(segment["expert_actions"])
+    usable = n if segment["success"] else n - 9
+    np.testing.assert_array_equal(dataset.actions[0], segment["expert_actions"][:10])
+    np.testing.assert_array_equal(dataset.obs["robot_obs"][:usable], segment["robot_obs"][:usable])
+    with pytest.raises(ValueError, match="no successful demonstration frames|no labelled"):
+        DemoDataset([out], "state", chunk=10, targets="executed")
+    with pytest.raises(ValueError, match="targets"):
+        DemoDataset([out], "state", chunk=10, targets="labels")
