@@ -73,10 +73,11 @@ class ExpertPolicy:
 
 
 def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None,
-             instructions: str = "eval", action_history: int = 0, action_reference: str = "target") -> gym.Env:
+             instructions: str = "eval", action_history: int = 0, action_reference: str = "target",
+             layout_obs: bool = False) -> gym.Env:
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
                     instructions=instructions, action_history=action_history, action_reference=action_reference,
-                    **(resolutions or {}))
+                    layout_obs=layout_obs, **(resolutions or {}))
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
@@ -105,9 +106,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--expert", choices=EXPERTS, default="scripted",
                         help="expert: the scripted expert, or the Markov expert (each action a function of the "
                              "observation; a subtask it has no skill for fails and is listed)")
-    parser.add_argument("--action-reference", choices=("target", "tcp", "clamped"), default="target",
+    parser.add_argument("--action-reference", choices=("target", "tcp", "clamped"), default=None,
                         help="the env's option: what a relative action is added to, the commanded target (CALVIN's "
-                             "default), the measured TCP, or the target clamped to a step around it (envs/robot.py)")
+                             "default), the measured TCP, or the target clamped to a step around it (envs/robot.py); "
+                             "a model brings the one it was trained under")
     parser.add_argument("--scene", choices=envs.SCENE_NAMES, default="D", help="CALVIN scene (evaluation uses D)")
     parser.add_argument("--env", choices=envs.REALWORLD_ENV_IDS, default=None,
                         help="a real-robot replica instead of CALVIN: success over --trials episodes")
@@ -146,6 +148,8 @@ def parse_args(argv=None) -> argparse.Namespace:
             if given is not None and given != value:
                 parser.error(f"--{name.replace('_', '-')} {given}: the model was built for {value}")
         args.__dict__.update(settings)
+    if args.action_reference is None:
+        args.action_reference = "target"
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
     require(parser, positive_int, args, "--trials", "--workers")
@@ -208,7 +212,8 @@ def main(argv=None) -> int:
         return evaluate_trials(args, chunk)
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
-                          args.instructions, getattr(args, "action_history", 0), args.action_reference),
+                          args.instructions, getattr(args, "action_history", 0), args.action_reference,
+                          getattr(args, "layout_obs", False)),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
                           model=args.loaded_model, expert_reference=args.expert_reference, expert=args.expert),

@@ -168,6 +168,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                      help="what a frame is trained toward: the actions as executed (successful segments, perturbed "
                           "chunks left out) or the Markov expert's label at every frame (recordings made with "
                           "--expert markov, e.g. DAgger rounds)")
+    sft.add_argument("--no-layout", action="store_true",
+                     help="leave the recordings' layout_obs out of the policy's observation (CALVIN's own state)")
+    sft.add_argument("--expert", choices=("flow", "mse"), default="flow",
+                     help="the action expert: FLOWER's rectified flow, or a regression chunk head (the fast baseline)")
+    sft.add_argument("--standardize-actions", action="store_true",
+                     help="the expert works in per-dimension standardised action units (saved with the policy)")
+    sft.add_argument("--mask-padding", action="store_true",
+                     help="leave a chunk's 'hold still' steps past its segment's end out of the loss")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
@@ -218,6 +226,8 @@ def main(argv=None) -> int:
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
                        lr_schedule=args.lr_schedule, lang_noise=args.lang_noise, action_history=args.action_history,
                        paraphrases=args.paraphrases, targets=args.targets,
+                       layout_obs=False if args.no_layout else None, expert=args.expert,
+                       standardize_actions=args.standardize_actions, mask_padding=args.mask_padding,
                        policy_kwargs=args.policy_kwargs, save_every=args.save_freq, seed=args.seed,
                        threads=args.threads)
     try:

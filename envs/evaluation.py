@@ -216,13 +216,18 @@ def print_summary(summary: dict, console: Console | None = None, per_task: bool 
 # --- learned policies ------------------------------------------------------------------------------------------
 def env_settings(policy) -> dict:
     """The env keywords a policy's spaces need (``obs_mode``, ``action_chunk``, camera resolutions, and
-    ``action_history`` only where it sees previous actions), read from its ``observation_space`` and
-    ``action_space`` (any SB3 policy built for a chunk env of the replica)."""
+    ``action_history`` / ``layout_obs`` only where it sees previous actions / the layout), read from its
+    ``observation_space`` and ``action_space`` (any SB3 policy built for a chunk env of the replica), and the env
+    options it was trained under that its spaces cannot show (a VLAPolicy's ``env_options``, e.g.
+    ``action_reference``)."""
     space = policy.observation_space
     obs_mode = "rgb" if "rgb_static" in space.spaces else "state"
     settings = dict(obs_mode=obs_mode, action_chunk=int(policy.action_space.shape[0]))
     if action_history_length(space):
         settings["action_history"] = action_history_length(space)
+    if "layout_obs" in space.spaces:
+        settings["layout_obs"] = True
+    settings.update(getattr(policy, "env_options", None) or {})
     if obs_mode == "rgb":  # (S, S, 3), or (3, S, S) as an RL model saw it: S either way
         settings["resolutions"] = dict(static_resolution=int(space["rgb_static"].shape[1]),
                                        gripper_resolution=int(space["rgb_gripper"].shape[1]))

@@ -26,7 +26,10 @@ from torch import nn
 
 from tempo_sb3.vla.backbone import BACKBONES
 from tempo_sb3.vla.flow_expert import FlowActionExpert
+from tempo_sb3.vla.mse_expert import MSEActionExpert
 from tempo_sb3.vla.projection import SemanticProjection
+
+EXPERTS = {"flow": FlowActionExpert, "mse": MSEActionExpert}  # the action experts a name selects
 
 
 def _build(part: str, spec, default_kwargs: dict, kwargs: dict | None, *args) -> nn.Module:
@@ -44,15 +47,16 @@ class VLAPolicy(BasePolicy):
 
     :param backbone: "state", "rgb", or a module class / instance (see the module docstring)
     :param latent_dim: size of each latent token z (the projection's output)
-    :param expert_kwargs: e.g. ``width``, ``layers``, ``n_steps`` (Euler steps, 4), ``noise_seed``
+    :param expert: "flow" (FlowActionExpert, FLOWER's), "mse" (MSEActionExpert, a regression head), or a module
+    :param expert_kwargs: e.g. ``width``, ``layers``, ``n_steps`` (Euler steps, 4), ``noise_seed``, ``standardize``
     """
 
     def __init__(self, observation_space: spaces.Dict, action_space: spaces.Box, lr_schedule=None,
                  backbone: str | type | nn.Module = "state", backbone_kwargs: dict | None = None,
                  projection: type | nn.Module = SemanticProjection, projection_kwargs: dict | None = None,
-                 expert: type | nn.Module = FlowActionExpert, expert_kwargs: dict | None = None,
+                 expert: str | type | nn.Module = FlowActionExpert, expert_kwargs: dict | None = None,
                  latent_dim: int = 64, optimizer_class: type[th.optim.Optimizer] = th.optim.AdamW,
-                 optimizer_kwargs: dict | None = None, normalize_images: bool = True):
+                 optimizer_kwargs: dict | None = None, normalize_images: bool = True, env_options: dict | None = None):
         # normalize_images is SB3's constructor argument; the backbones scale their own images to [0, 1].
         if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 2:
             raise ValueError(f"VLAPolicy predicts action chunks: it needs a 2-D Box action space (chunk, dim), "
@@ -65,6 +69,11 @@ class VLAPolicy(BasePolicy):
         self.projection_spec, self.projection_kwargs = projection, projection_kwargs
         self.expert_spec, self.expert_kwargs = expert, expert_kwargs
         self.latent_dim = latent_dim
+        # env keywords the policy was trained under that its spaces do not show (e.g. action_reference): saved with
+        # it, so that an evaluation builds the same env (envs.evaluation.env_settings)
+        if env_options is not None and not isinstance(env_options, dict):
+            raise ValueError(f"env_options must be a dict of env keywords, got {env_options!r}")
+        self.env_options = dict(env_options or {})
         if isinstance(backbone, str):
             if backbone not in BACKBONES:
                 raise ValueError(f"unknown backbone {backbone!r}; choose one of {sorted(BACKBONES)} or pass a module")
@@ -76,6 +85,10 @@ class VLAPolicy(BasePolicy):
         self.projection = _build("projection", projection, {"latent_dim": latent_dim}, projection_kwargs,
                                  self.backbone.token_dim)
         chunk, action_dim = action_space.shape
+        if isinstance(expert, str):
+            if expert not in EXPERTS:
+                raise ValueError(f"unknown expert {expert!r}; choose one of {sorted(EXPERTS)} or pass a module")
+            expert = EXPERTS[expert]
         self.expert = _build("expert", expert, {"chunk": chunk, "action_dim": action_dim}, expert_kwargs, latent_dim)
         self._check_parts()
         lr = 3e-4 if lr_schedule is None else lr_schedule(1)
@@ -116,9 +129,11 @@ class VLAPolicy(BasePolicy):
     def _predict(self, observation: dict, deterministic: bool = False) -> th.Tensor:
         return self(observation, deterministic)
 
-    def flow_loss(self, obs: dict, actions: th.Tensor) -> th.Tensor:
-        """The SFT objective: flow matching of the demonstrated chunk, end to end through all three parts."""
-        return self.expert.flow_loss(self.latent(self.semantic(obs)), actions)
+    def flow_loss(self, obs: dict, actions: th.Tensor, mask: th.Tensor | None = None) -> th.Tensor:
+        """The SFT objective: flow matching of the demonstrated chunk, end to end through all three parts, over
+        the chunk steps ``mask`` (B, chunk) keeps (all by default)."""
+        z = self.latent(self.semantic(obs))
+        return self.expert.flow_loss(z, actions) if mask is None else self.expert.flow_loss(z, actions, mask)
 
     @property
     def obs_mode(self) -> str:
@@ -129,7 +144,8 @@ class VLAPolicy(BasePolicy):
         data.update(backbone=self.backbone_spec, backbone_kwargs=self.backbone_kwargs,
                     projection=self.projection_spec, projection_kwargs=self.projection_kwargs,
                     expert=self.expert_spec, expert_kwargs=self.expert_kwargs, latent_dim=self.latent_dim,
-                    optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
+                    optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs,
+                    **({"env_options": self.env_options} if self.env_options else {}))
         return data
 
 

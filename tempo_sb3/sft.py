@@ -28,15 +28,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsed
 from stable_baselines3.common.logger import CSVOutputFormat, configure
 
 from tempo_sb3.checks import positive_int
+from tempo_sb3.demo_dataset import (IMAGE_KEYS, TARGETS, DemoDataset, make_env, recording_env_id,
+                                    recording_env_options)
 from tempo_sb3.progress import LoggedProgress
-from tempo_sb3.recordings import actions_before, is_recording, iter_segments, read_manifest
-from tempo_sb3.vla.backbone import PREVIOUS_ACTIONS
 
-IMAGE_KEYS = ("rgb_static", "rgb_gripper")
-UNNAMED_RECORDING_ENV = "CalvinReplica-D-v0"  # what a recording that names no env was made in (CALVIN's scenes)
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
 LR_SCHEDULES = ("constant", "cosine")
-TARGETS = ("executed", "expert")
 
 
 @dataclass
@@ -59,6 +56,10 @@ class SFTConfig:
     action_history: int = 0  # > 0: the policy also sees the last N actions sent (the env's action_history); state only
     paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
     targets: str = "executed"  # or "expert": the Markov expert's label at every frame (DAgger), see DemoDataset
+    layout_obs: bool | None = None  # the policy sees the recordings' layout_obs: None as they hold it, False never
+    expert: str = "flow"  # the action expert: "flow" (FLOWER's rectified flow) or "mse" (a regression head)
+    standardize_actions: bool = False  # the expert works in per-dimension standardised action units
+    mask_padding: bool = False  # a chunk's "hold still" steps past its segment's end are left out of the loss
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -72,6 +73,8 @@ class SFTConfig:
             positive_int(name, getattr(self, name))
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.expert not in ("flow", "mse"):
+            raise ValueError(f"expert must be 'flow' or 'mse', got {self.expert!r}")
         if self.targets not in TARGETS:
             raise ValueError(f"targets must be one of {list(TARGETS)}, got {self.targets!r}")
         if self.lr_schedule not in LR_SCHEDULES:
@@ -95,129 +98,6 @@ class SFTConfig:
 
 
 # --- the dataset -----------------------------------------------------------------------------------------------
-def training_instructions(env, task: str, paraphrases: int | None = None) -> tuple[str, ...]:
-    """The instructions a task is trained with: the first ``paraphrases`` (None: all) of the env's training
-    instructions for it (``env.training_instructions(task)``, docs/design.md §5)."""
-    try:
-        instructions = env.get_wrapper_attr("training_instructions")
-    except AttributeError:
-        raise ValueError("SFT needs an env that offers training_instructions(task) and embed_instruction(text) "
-                         "(docs/design.md §5)") from None
-    return tuple(instructions(task)[:paraphrases])
-
-
-def recording_env_id(directories: Sequence[str | Path]) -> str:
-    """The env id whose spaces the recordings were made in (all folders must agree: one policy serves one env)."""
-    ids = set()
-    for directory in directories:
-        if not is_recording(directory):
-            raise ValueError(f"demonstration folder {directory} does not exist or has no manifest.json")
-        config = read_manifest(directory)["config"]
-        # CALVIN's scenes share one set of spaces; the recordings of other envs name theirs
-        ids.add(config.get("env") or UNNAMED_RECORDING_ENV)
-    if len(ids) > 1:
-        raise ValueError(f"the demonstration folders come from different envs {sorted(ids)}; train one policy per env")
-    return ids.pop()
-
-
-class DemoDataset:
-    """All usable frames of one or more recordings, in memory, with their target chunks.
-
-    ``targets="executed"``: the module docstring's samples (successful segments, the actions as executed, frames
-    whose chunk holds a perturbation left out). ``targets="expert"``: the recording's ``expert_actions`` (a Markov
-    expert's action at every frame, also where a policy or noise drove, as under DAgger), so every frame of every
-    segment is a sample, successful or not; a failed segment's last frames, whose chunk would run past its end,
-    are left out (no oracle ended it there, so "hold still" is no label)."""
-
-    def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
-                 paraphrases: int | None = None, env=None, targets: str = "executed"):
-        """``env``: where the tasks' training instructions and their embeddings come from; None: an env of the
-        recordings' own id (``recording_env_id``)."""
-        if targets not in TARGETS:
-            raise ValueError(f"targets must be one of {list(TARGETS)}, got {targets!r}")
-        labelled = targets == "expert"
-        keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else [])
-        columns = {k: [] for k in keys + ([PREVIOUS_ACTIONS] if action_history else [])}
-        shard, shard_end, before = None, 0, np.zeros((action_history, 7), np.float32)
-        chunks, tasks, scenes = [], [], []
-        self.n_segments = 0
-        self.task_names: list[str] = []
-        for directory in directories:
-            if not Path(directory).is_dir():
-                raise ValueError(f"demonstration folder {directory} does not exist")
-            for seg in iter_segments(directory, success=None if labelled else True):
-                n = seg["end"] - seg["start"]
-                actions = seg["rel_actions"]  # as executed: what the action history shows
-                if labelled and "expert_actions" not in seg:
-                    raise ValueError(f"{seg['shard']} of {directory} holds no expert_actions: targets='expert' needs "
-                                     f"a recording made with the Markov expert (--expert markov)")
-                labels = seg["expert_actions"] if labelled else actions
-                if action_history:  # the actions executed before each frame, across the shard's earlier segments
-                    if (directory, seg["shard"]) != shard:
-                        shard, shard_end, before = (directory, seg["shard"]), 0, np.zeros_like(before)
-                    if seg["start"] != shard_end:
-                        raise ValueError(f"{seg['shard']} of {directory}: a successful segment starts at frame "
-                                         f"{seg['start']}, after a gap; its action history is unknown")
-                    history = actions_before(actions, action_history, before)
-                    shard_end, before = seg["end"], np.concatenate([before, actions])[-action_history:]
-                padded = np.concatenate([labels, np.tile(np.r_[np.zeros(6), labels[-1, 6]], (chunk - 1, 1))])
-                perturbed = np.concatenate([seg["perturbed"], np.zeros(chunk - 1, bool)])
-                window = np.lib.stride_tricks.sliding_window_view(np.arange(n + chunk - 1), chunk)[:n]
-                if not labelled:
-                    keep = ~perturbed[window].any(axis=1)
-                else:
-                    keep = np.ones(n, bool) if seg["success"] else window[:, -1] < n
-                if not keep.any():
-                    continue
-                for k in keys:
-                    columns[k].append(seg[k][keep])
-                if action_history:
-                    columns[PREVIOUS_ACTIONS].append(np.ascontiguousarray(history[keep], np.float32))
-                chunks.append(padded[window[keep]].astype(np.float32))
-                if seg["task"] not in self.task_names:
-                    self.task_names.append(seg["task"])
-                tasks.append(np.full(int(keep.sum()), self.task_names.index(seg["task"]), np.int16))
-                scenes += [seg["scene"]] * int(keep.sum())
-                self.n_segments += 1
-        if not chunks:
-            raise ValueError(f"no {'labelled' if labelled else 'successful demonstration'} frames in "
-                             f"{list(map(str, directories))}")
-        self.obs = {k: np.concatenate(v) for k, v in columns.items()}
-        self.actions = np.concatenate(chunks)
-        self.tasks = np.concatenate(tasks)
-        self.scenes = np.array(scenes)
-        # every training instruction of every recorded task, embedded once: (n_tasks, n_paraphrases, 384); a task
-        # with fewer paraphrases than the most repeats its own cyclically, so each is drawn about equally often
-        language = make_env(recording_env_id(directories), "state") if env is None else env
-        try:
-            sentences = [training_instructions(language, t, paraphrases) for t in self.task_names]
-            width = max(map(len, sentences))
-            embed = language.get_wrapper_attr("embed_instruction")
-            self.paraphrases = np.stack([np.stack([embed(group[i % len(group)]) for i in range(width)])
-                                         for group in sentences]).astype(np.float32)
-        finally:
-            if env is None:
-                language.close()
-
-    def __len__(self) -> int:
-        return len(self.actions)
-
-    def batch(self, index: np.ndarray, rng: np.random.Generator, lang_noise: float = 0.0) -> tuple[dict, np.ndarray]:
-        obs = {k: v[index] for k, v in self.obs.items()}
-        choice = rng.integers(self.paraphrases.shape[1], size=len(index))
-        obs["lang"] = self.paraphrases[self.tasks[index], choice]
-        if lang_noise:
-            obs["lang"] = obs["lang"] + embedding_noise(rng, obs["lang"].shape, lang_noise)
-        return obs, self.actions[index]
-
-
-def embedding_noise(rng: np.random.Generator, shape: tuple, norm: float) -> np.ndarray:
-    """Isotropic Gaussian noise whose rows have norm ≈ ``norm``: CALVIN's held-out instruction of a task sits at
-    cosine ≈ 0.9 from its training paraphrases (distance ≈ 0.45), where a policy that saw only a few exact points
-    per task has never been; noise teaches it the neighbourhood."""
-    return (rng.standard_normal(shape) * (norm / np.sqrt(shape[-1]))).astype(np.float32)
-
-
 def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Tensor:
     """DrQ-style augmentation of (B, H, W, C) images: replicate-pad by ``pad`` and crop back at a random offset."""
     if pad == 0:
@@ -230,27 +110,24 @@ def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Ten
 
 
 # --- the training loop -----------------------------------------------------------------------------------------
-def make_policy(config: SFTConfig, observation_space, action_space):
+def make_policy(config: SFTConfig, observation_space, action_space, env_options: dict | None = None):
     from tempo_sb3.policies import VLAPolicy
 
-    return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **config.policy_kwargs)
-
-
-def make_env(env_id: str, obs_mode: str, **kwargs):
-    """``gym.make(env_id, obs_mode=..., **kwargs)``, with a clear error for an id nobody registered."""
-    import gymnasium as gym
-
-    try:
-        return gym.make(env_id, obs_mode=obs_mode, **kwargs)
-    except gym.error.NameNotFound:
-        raise ValueError(f"the recordings were made in {env_id!r}, which is not registered: import the package that "
-                         f"registers it first (for the CALVIN replica: import envs)") from None
+    kwargs = dict(config.policy_kwargs)
+    kwargs.setdefault("expert", config.expert)
+    if config.standardize_actions:
+        kwargs["expert_kwargs"] = {**kwargs.get("expert_kwargs", {}), "standardize": True}
+    if env_options:
+        kwargs["env_options"] = env_options
+    return VLAPolicy(observation_space, action_space, None, backbone=config.backbone, **kwargs)
 
 
 def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 64, gripper_resolution: int = 64,
-               action_history: int = 0):
+               action_history: int = 0, layout_obs: bool = False):
     """The chunk env's observation and action spaces (the policy is built for them)."""
     history = dict(action_history=action_history) if action_history else {}
+    if layout_obs:
+        history["layout_obs"] = True
     env = make_env(env_id, obs_mode, action_chunk=chunk, static_resolution=static_resolution,
                    gripper_resolution=gripper_resolution, **history)
     spaces = env.observation_space, env.action_space
@@ -316,8 +193,10 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     config_path = out / CONFIG
     if config_path.exists():
         previous = json.loads(config_path.read_text())
-        defaults = {"action_history": 0, "targets": "executed"}  # what runs made before these settings had
-        mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed", "targets")
+        # what runs made before these settings had
+        defaults = {"action_history": 0, "targets": "executed", "layout_obs": None, "expert": "flow",
+                    "standardize_actions": False, "mask_padding": False}
+        mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed", *defaults)
                       if previous.get(k, defaults.get(k)) != asdict(config)[k]}
         if mismatched:
             raise ValueError(f"{out} holds a run with other settings ({sorted(mismatched)}); use a new --out")
@@ -326,15 +205,25 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     th.manual_seed(config.seed)
 
     env_id = recording_env_id(config.demos)
+    recorded = recording_env_options(config.demos)
+    layout = recorded["layout_obs"] if config.layout_obs is None else config.layout_obs
+    if layout and not recorded["layout_obs"]:
+        raise ValueError("layout_obs=True: the recordings hold no layout_obs (record with --layout-obs)")
     dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history, config.paraphrases,
-                          targets=config.targets)
+                          targets=config.targets, layout_obs=layout)
     observation_space, action_space = env_spaces(
         env_id, config.backbone, config.chunk,
         *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64),
-        action_history=config.action_history)
-    policy = make_policy(config, observation_space, action_space)
+        action_history=config.action_history, layout_obs=layout)
+    # the recorded actions were added to this reference: the policy's actions must be too, wherever it runs
+    reference = recorded["action_reference"]
+    policy = make_policy(config, observation_space, action_space,
+                         env_options={"action_reference": reference} if reference != "target" else None)
     features = policy.backbone.raw_features({k: th.as_tensor(v[:200_000]) for k, v in dataset.obs.items()})
     policy.backbone.set_normalization(features.mean(0).numpy(), features.std(0).numpy())
+    if config.standardize_actions:
+        flat = dataset.actions[dataset.masks]  # the real steps of every chunk, (N, action_dim)
+        policy.expert.set_action_normalization(flat.mean(0), flat.std(0))
     ema = copy.deepcopy(policy) if config.ema else None
 
     rng, generator, step, before = np.random.default_rng(config.seed), th.Generator().manual_seed(config.seed), 0, 0.0
@@ -364,12 +253,13 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
                 break
             index = rng.integers(len(dataset), size=config.batch_size)
             obs, actions = _to_tensors(*dataset.batch(index, rng, config.lang_noise))
+            mask = th.as_tensor(dataset.masks[index]) if config.mask_padding else None
             if config.backbone == "rgb":
                 for key in IMAGE_KEYS:
                     obs[key] = random_shift(obs[key], config.augment_shift, generator)
             for group in policy.optimizer.param_groups:
                 group["lr"] = _learning_rate(config, step)
-            loss = policy.flow_loss(obs, actions)
+            loss = policy.flow_loss(obs, actions, mask)
             policy.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)

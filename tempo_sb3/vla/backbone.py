@@ -8,6 +8,10 @@ Two backbones with one interface (``forward(obs) -> (B, n_tokens, token_dim)``, 
   transformer encoder layer. FLOWER's backbone is a 1B VLM; this one keeps its shape (tokens in, tokens out) at a
   size that trains on 2 CPU cores.
 - ``StateBackbone``: the same, with ``robot_obs`` and ``scene_obs`` in place of the cameras, for fast CPU runs.
+  An observation with ``layout_obs`` (where the table's fixed parts stand, the replica's ``layout_obs`` option) has
+  it in the state too; ``egocentric=True`` reads every block and part relative to the TCP (a hand 3 cm left of the
+  drawer handle looks the same in every layout), and ``film=True`` lets the instruction scale and shift the state
+  MLP's hidden units (FiLM), so that the task conditions the whole state pathway and not one token.
 
 The sentence encoder itself is not part of the backbone: it runs once per instruction (``envs.language``), and the
 embedding arrives in the observation. TEMPO keeps the backbone frozen and in eval mode.
@@ -26,6 +30,12 @@ ROBOT_ANGLES = slice(3, 6)  # TCP Euler, in both arms' robot_obs (Panda 15-D, xA
 # The observation key of the actions the env executed before this observation, oldest first, (N, 7): an env that
 # shows them to the policy (the replica's ``action_history`` option) puts them there.
 PREVIOUS_ACTIONS = "previous_actions"
+# The observation key of the table's layout: the world xyz of its fixed parts, (3 * parts,) (the replica's
+# ``layout_obs`` option, envs/scene.py's LAYOUT_PARTS).
+LAYOUT = "layout_obs"
+TCP = slice(0, 3)  # the TCP position in robot_obs
+# Where CALVIN's 24-D scene_obs holds the blocks' positions: what egocentric=True reads relative to the TCP.
+SCENE_POSITION_LAYOUTS = {24: ((6, 9), (12, 15), (18, 21))}
 
 # Where scene_obs holds Euler angles, by its size: CALVIN's 24-D (the three blocks' Euler angles, CALVIN's scene_obs layout) and
 # the real-robot replicas' 7-D (drawer opening, object xyz, object Euler; envs/realworld.py).
@@ -110,38 +120,81 @@ class _TokenFusion(nn.Module):
 
 class StateBackbone(nn.Module):
     """h from (robot_obs, scene_obs, lang): ``state_tokens`` tokens from an MLP on the state, one language token.
-    An observation with ``previous_actions`` (``envs.chunk.ActionHistory``) has them in the MLP's input too."""
+    An observation with ``previous_actions`` (``envs.chunk.ActionHistory``) or ``layout_obs`` has them in the MLP's
+    input too. ``egocentric``: block positions and the layout's parts relative to the TCP; ``film``: the instruction
+    modulates the MLP's hidden layer (module docstring)."""
 
     keys = ("robot_obs", "scene_obs", "lang")
 
     def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, state_tokens: int = 3, hidden: int = 256,
-                 heads: int = 4, layers: int = 1, scene_angles=None):
+                 heads: int = 4, layers: int = 1, scene_angles=None, egocentric: bool = False, film: bool = False):
         super().__init__()
         _require_keys(observation_space, self.keys, type(self).__name__)
         self.token_dim, self.n_tokens, self.state_tokens = token_dim, state_tokens + 1, state_tokens
-        self.scene_angles = scene_angle_layout(observation_space["scene_obs"].shape[0], scene_angles)
+        scene_size = observation_space["scene_obs"].shape[0]
+        self.scene_angles = scene_angle_layout(scene_size, scene_angles)
+        self.egocentric, self.film = bool(egocentric), bool(film)
+        if self.egocentric and scene_size not in SCENE_POSITION_LAYOUTS:
+            raise ValueError(f"egocentric=True needs to know where a {scene_size}-D scene_obs holds positions; "
+                             f"known sizes {sorted(SCENE_POSITION_LAYOUTS)}")
+        self.scene_positions = tuple(slice(a, b) for a, b in SCENE_POSITION_LAYOUTS.get(scene_size, ()))
         robot_dim = observation_space["robot_obs"].shape[0] + 3
-        scene_dim = observation_space["scene_obs"].shape[0] + sum(s.stop - s.start for s in self.scene_angles)
+        scene_dim = scene_size + sum(s.stop - s.start for s in self.scene_angles)
         self.history = PREVIOUS_ACTIONS in observation_space.spaces
         history_dim = int(np.prod(observation_space[PREVIOUS_ACTIONS].shape)) if self.history else 0
-        self.normalizer = Normalizer(robot_dim + scene_dim + history_dim)
-        self.state_mlp = nn.Sequential(nn.Linear(robot_dim + scene_dim + history_dim, hidden), nn.GELU(),
-                                       nn.Linear(hidden, state_tokens * token_dim))
-        self.lang_in = nn.Linear(observation_space["lang"].shape[0], token_dim)
+        self.layout = LAYOUT in observation_space.spaces
+        layout_dim = observation_space[LAYOUT].shape[0] if self.layout else 0
+        if layout_dim % 3:
+            raise ValueError(f"{LAYOUT} must hold xyz positions (a multiple of 3 numbers), got {layout_dim}")
+        in_dim = robot_dim + scene_dim + history_dim + layout_dim
+        self.normalizer = Normalizer(in_dim)
+        self.state_in = nn.Linear(in_dim, hidden)
+        self.state_out = nn.Linear(hidden, state_tokens * token_dim)
+        lang_dim = observation_space["lang"].shape[0]
+        self.film_layer = nn.Linear(lang_dim, 2 * hidden) if self.film else None
+        if self.film_layer is not None:  # start as the identity modulation: scale 1, shift 0
+            nn.init.zeros_(self.film_layer.weight)
+            nn.init.zeros_(self.film_layer.bias)
+        self.lang_in = nn.Linear(lang_dim, token_dim)
         self.fusion = _TokenFusion(self.n_tokens, token_dim, heads, layers)
 
     def raw_features(self, obs: dict) -> th.Tensor:
-        scene = _with_sin_cos(obs["scene_obs"], self.scene_angles)
-        history = [obs[PREVIOUS_ACTIONS].flatten(1)] if self.history else []
-        return th.cat([robot_features(obs["robot_obs"]), scene, *history], dim=-1)
+        scene = obs["scene_obs"]
+        tcp = obs["robot_obs"][..., TCP]
+        if self.egocentric:
+            scene = scene.clone()
+            for block in self.scene_positions:
+                scene[..., block] = scene[..., block] - tcp
+        parts = [robot_features(obs["robot_obs"]), _with_sin_cos(scene, self.scene_angles)]
+        if self.history:
+            parts.append(obs[PREVIOUS_ACTIONS].flatten(1))
+        if self.layout:
+            layout = obs[LAYOUT].view(*obs[LAYOUT].shape[:-1], -1, 3)
+            parts.append((layout - tcp[..., None, :] if self.egocentric else layout).flatten(-2))
+        return th.cat(parts, dim=-1)
 
     def set_normalization(self, mean, std) -> None:
         self.normalizer.set(mean, std)
 
+    def state_hidden(self, obs: dict) -> th.Tensor:
+        """The state MLP's hidden layer, (B, hidden); with FiLM the instruction scales and shifts every unit."""
+        hidden = nn.functional.gelu(self.state_in(self.normalizer(self.raw_features(obs))))
+        if self.film_layer is not None:
+            scale, shift = self.film_layer(obs["lang"]).chunk(2, dim=-1)
+            hidden = hidden * (1 + scale) + shift
+        return hidden
+
     def forward(self, obs: dict) -> th.Tensor:
-        state = self.state_mlp(self.normalizer(self.raw_features(obs))).view(-1, self.state_tokens, self.token_dim)
+        state = self.state_out(self.state_hidden(obs)).view(-1, self.state_tokens, self.token_dim)
         lang = self.lang_in(obs["lang"])[:, None]
         return self.fusion(th.cat([state, lang], dim=1))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Policies saved before the FiLM option named the state MLP's two layers state_mlp.0 / state_mlp.2.
+        for old, new in (("state_mlp.0.", "state_in."), ("state_mlp.2.", "state_out.")):
+            for key in [k for k in state_dict if k.startswith(prefix + old)]:
+                state_dict[prefix + new + key[len(prefix + old):]] = state_dict.pop(key)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 class CameraEncoder(nn.Module):

@@ -7,6 +7,11 @@ chunk is sampled by integrating dx/dtau = v(x, tau, z) from tau = 0 to 1 with ``
 For TD3 the expert must be a deterministic, differentiable function a = pi^a(z) (docs/design.md §3): ``act(z)`` starts
 from a fixed initial noise (a buffer drawn once at construction and saved with the weights) and keeps the graph
 through the Euler steps, so a critic's gradient reaches phi. ``act(z, deterministic=False)`` draws fresh noise.
+
+``standardize=True``: the flow runs in per-dimension standardised action units, ``(a - mean) / std`` with the
+statistics of the training actions (``set_action_normalization``, saved with the weights): unstandardised, the
+gripper's variance (~0.85 in CALVIN's recordings, against ~0.07 for a translation) dominates the loss. ``flow_loss``
+takes an optional mask of the chunk steps that count (a chunk padded past its segment's end with "hold still").
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ class FlowActionExpert(nn.Module):
     """v_phi(x_tau, tau, z): (B, chunk, action_dim) noisy chunk, (B,) time, (B, N, latent_dim) latent tokens."""
 
     def __init__(self, latent_dim: int, chunk: int = 10, action_dim: int = 7, width: int = 64, layers: int = 2,
-                 heads: int = 4, n_steps: int = 4, noise_seed: int = 0):
+                 heads: int = 4, n_steps: int = 4, noise_seed: int = 0, standardize: bool = False):
         super().__init__()
         if n_steps < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
@@ -48,6 +53,26 @@ class FlowActionExpert(nn.Module):
         self.action_out = nn.Linear(width, action_dim)
         generator = th.Generator().manual_seed(noise_seed)
         self.register_buffer("fixed_noise", th.randn(chunk, action_dim, generator=generator))
+        self.standardize = bool(standardize)
+        if self.standardize:  # only then: policies saved without the option load as they are
+            self.register_buffer("action_mean", th.zeros(action_dim))
+            self.register_buffer("action_std", th.ones(action_dim))
+
+    def set_action_normalization(self, mean, std) -> None:
+        """The per-dimension mean and std of the training actions (``standardize=True`` only)."""
+        if not self.standardize:
+            raise ValueError("set_action_normalization needs an expert built with standardize=True")
+        mean, std = th.as_tensor(mean, dtype=th.float32).flatten(), th.as_tensor(std, dtype=th.float32).flatten()
+        if mean.shape != (self.action_dim,) or std.shape != (self.action_dim,):
+            raise ValueError(f"action normalisation must have {self.action_dim} entries, got {tuple(mean.shape)}")
+        self.action_mean.copy_(mean)
+        self.action_std.copy_(std.clamp_min(1e-3))
+
+    def to_flow_units(self, actions: th.Tensor) -> th.Tensor:
+        return (actions - self.action_mean) / self.action_std if self.standardize else actions
+
+    def from_flow_units(self, x: th.Tensor) -> th.Tensor:
+        return x * self.action_std + self.action_mean if self.standardize else x
 
     def velocity(self, x: th.Tensor, tau: th.Tensor, z: th.Tensor) -> th.Tensor:
         time = self.time_mlp(timestep_embedding(tau, self.position.shape[-1]))[:, None]
@@ -70,14 +95,24 @@ class FlowActionExpert(nn.Module):
         for k in range(self.n_steps):
             tau = th.full((z.shape[0],), k * dt, dtype=z.dtype, device=z.device)
             x = x + dt * self.velocity(x, tau, z)
-        return x.clamp(-1.0, 1.0)
+        return self.from_flow_units(x).clamp(-1.0, 1.0)
 
     def forward(self, z: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self.act(z, deterministic)
 
-    def flow_loss(self, z: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """Rectified-flow matching loss: || v(x_tau, tau, z) - (a - x0) ||^2, tau ~ U[0, 1]."""
+    def flow_loss(self, z: th.Tensor, actions: th.Tensor, mask: th.Tensor | None = None) -> th.Tensor:
+        """Rectified-flow matching loss: || v(x_tau, tau, z) - (a - x0) ||^2, tau ~ U[0, 1], averaged over the chunk
+        steps where ``mask`` (B, chunk) is true (all by default)."""
+        actions = self.to_flow_units(actions)
         x0 = th.randn_like(actions)
         tau = th.rand(actions.shape[0], dtype=actions.dtype, device=actions.device)
         x_tau = (1 - tau[:, None, None]) * x0 + tau[:, None, None] * actions
-        return (self.velocity(x_tau, tau, z) - (actions - x0)).pow(2).mean()
+        return masked_mean((self.velocity(x_tau, tau, z) - (actions - x0)).pow(2), mask)
+
+
+def masked_mean(error: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+    """The mean of a (B, chunk, dim) error over the steps where ``mask`` (B, chunk) holds (all when None)."""
+    if mask is None:
+        return error.mean()
+    weight = mask.to(error.dtype)[..., None].expand_as(error)
+    return (error * weight).sum() / weight.sum().clamp_min(1.0)

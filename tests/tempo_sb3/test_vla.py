@@ -125,4 +125,4 @@ def test_bad_parts_and_spaces_give_one_clear_error():
     with pytest.raises(ValueError, match=r"projection output must be \(B, N, latent_dim=64\)"):
         VLAPolicy(env.observation_space, env.action_space, None, projection=WrongWidth)
     with pytest.raises(ValueError, match="must be an nn.Module class or instance"):
-        VLAPolicy(env.observation_space, env.action_space, None, expert="flow")
+        VLAPolicy(env.observation_space, env.action_space, None, expert=42)
