@@ -27,10 +27,14 @@ from envs.experts.markov import SKILLS, MarkovExpert
 from envs.robot import ACTION_REFERENCES
 
 
+SEARCH_BLOCKS = 5  # blocks of 1920 training chains searched for starts; tasks that need a held block never open one
+
+
 def starts_for(task: str, n: int, seed: int) -> list:
-    """The start states of the first ``n`` training chains that begin with ``task``."""
+    """The start states of the first ``n`` training chains that begin with ``task`` (fewer, or none, for a task
+    that rarely or never opens a chain: place_in_*, stack_block, unstack_block, lift_*_block_drawer)."""
     found, block = [], 0
-    while len(found) < n and block < 50:
+    while len(found) < n and block < SEARCH_BLOCKS:
         found += [c.initial_state for c in make_chains(1920, seed=seed + block) if c.tasks[0] == task]
         block += 1
     return found[:n]
@@ -69,7 +73,8 @@ def main(argv=None) -> int:
         outcomes = [run_task(env, expert, task, s) for s in starts_for(task, args.trials, args.seed)]
         wins = [steps for ok, steps in outcomes if ok]
         rows[task] = dict(trials=len(outcomes), successes=len(wins), mean_steps=float(np.mean(wins)) if wins else None)
-        table.add_row(task, f"{len(wins)}/{len(outcomes)}", f"{np.mean(wins):.0f}" if wins else "-")
+        table.add_row(task, f"{len(wins)}/{len(outcomes)}" if outcomes else "no chain opens with it",
+                      f"{np.mean(wins):.0f}" if wins else "-")
     Console().print(table)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
