@@ -35,4 +35,27 @@ fit() {
   cat $R/markov_fit_D.txt
 }
 
+SFT=(--backbone state --targets expert --standardize-actions --mask-padding --steps 12500 --threads 2 --ema 0.999
+     --no-progress --policy-kwargs '{"backbone_kwargs": {"egocentric": true, "film": true}}')
+
+base() {  # ABC -> D: recordings on A, B, C with the Markov expert, SFT, evaluation on all 1000 chains of D
+  $PY -m envs.demos --scenes A B C --episodes 125 --seed 0 --out $DATA/markov_abc $REC &
+  $PY -m envs.demos --scenes A B C --episodes 125 --seed 1 --out $DATA/markov_abc_s1 $REC; wait
+  [ -e $RUNS/sft/markov_abc/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 \
+    --out $RUNS/sft/markov_abc "${SFT[@]}"
+  done_or $R/eval_sft_markov_abc_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc/policy.pt --scene D \
+    --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_D_1000.json
+}
+
+dagger() {  # one DAgger round from the base: the policy drives half the segments whole, the expert labels them
+  $PY record.py --scenes A B C --episodes 60 --seed 21 --out $DATA/markov_abc_dagger --dagger \
+    --perturb-policy $RUNS/sft/markov_abc/policy.pt --perturb-probability 0.5 $REC &
+  $PY record.py --scenes A B C --episodes 60 --seed 22 --out $DATA/markov_abc_dagger_s1 --dagger \
+    --perturb-policy $RUNS/sft/markov_abc/policy.pt --perturb-probability 0.5 $REC; wait
+  [ -e $RUNS/sft/markov_abc_dagger/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc \
+    $DATA/markov_abc_s1 $DATA/markov_abc_dagger $DATA/markov_abc_dagger_s1 --out $RUNS/sft/markov_abc_dagger "${SFT[@]}"
+  done_or $R/eval_sft_markov_abc_dagger_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_dagger/policy.pt \
+    --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_dagger_D_1000.json
+}
+
 "$@"

@@ -30,7 +30,44 @@ def timestep_embedding(tau: th.Tensor, dim: int) -> th.Tensor:
     return th.cat([th.sin(angles), th.cos(angles)], dim=-1)
 
 
-class FlowActionExpert(nn.Module):
+def decoder_layers(width: int, heads: int, layers: int) -> nn.ModuleList:
+    """Pre-norm transformer decoder layers: action tokens self-attend and attend to the latent tokens."""
+    return nn.ModuleList(
+        nn.TransformerDecoderLayer(width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True,
+                                   norm_first=True)
+        for _ in range(layers)
+    )
+
+
+class StandardizedActions(nn.Module):
+    """Per-dimension action standardisation for an action expert (``standardize=True``): buffers ``action_mean`` and
+    ``action_std``, saved with the weights, registered only then, so policies saved without it load as they are."""
+
+    def _init_standardization(self, action_dim: int, standardize: bool) -> None:
+        self.standardize = bool(standardize)
+        if self.standardize:
+            self.register_buffer("action_mean", th.zeros(action_dim))
+            self.register_buffer("action_std", th.ones(action_dim))
+
+    def set_action_normalization(self, mean, std) -> None:
+        """The per-dimension mean and std of the training actions (``standardize=True`` only)."""
+        if not self.standardize:
+            raise ValueError("set_action_normalization needs an expert built with standardize=True")
+        mean, std = th.as_tensor(mean, dtype=th.float32).flatten(), th.as_tensor(std, dtype=th.float32).flatten()
+        if mean.shape != self.action_mean.shape or std.shape != self.action_std.shape:
+            raise ValueError(f"action normalisation must have {self.action_mean.shape[0]} entries, "
+                             f"got {tuple(mean.shape)}")
+        self.action_mean.copy_(mean)
+        self.action_std.copy_(std.clamp_min(1e-3))
+
+    def to_flow_units(self, actions: th.Tensor) -> th.Tensor:
+        return (actions - self.action_mean) / self.action_std if self.standardize else actions
+
+    def from_flow_units(self, x: th.Tensor) -> th.Tensor:
+        return x * self.action_std + self.action_mean if self.standardize else x
+
+
+class FlowActionExpert(StandardizedActions):
     """v_phi(x_tau, tau, z): (B, chunk, action_dim) noisy chunk, (B,) time, (B, N, latent_dim) latent tokens."""
 
     def __init__(self, latent_dim: int, chunk: int = 10, action_dim: int = 7, width: int = 64, layers: int = 2,
@@ -44,35 +81,12 @@ class FlowActionExpert(nn.Module):
         nn.init.normal_(self.position, std=0.02)
         self.time_mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
         self.latent_in = nn.Linear(latent_dim, width)
-        self.layers = nn.ModuleList(
-            nn.TransformerDecoderLayer(width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True,
-                                       norm_first=True)
-            for _ in range(layers)
-        )
+        self.layers = decoder_layers(width, heads, layers)
         self.out_norm = nn.LayerNorm(width)
         self.action_out = nn.Linear(width, action_dim)
         generator = th.Generator().manual_seed(noise_seed)
         self.register_buffer("fixed_noise", th.randn(chunk, action_dim, generator=generator))
-        self.standardize = bool(standardize)
-        if self.standardize:  # only then: policies saved without the option load as they are
-            self.register_buffer("action_mean", th.zeros(action_dim))
-            self.register_buffer("action_std", th.ones(action_dim))
-
-    def set_action_normalization(self, mean, std) -> None:
-        """The per-dimension mean and std of the training actions (``standardize=True`` only)."""
-        if not self.standardize:
-            raise ValueError("set_action_normalization needs an expert built with standardize=True")
-        mean, std = th.as_tensor(mean, dtype=th.float32).flatten(), th.as_tensor(std, dtype=th.float32).flatten()
-        if mean.shape != (self.action_dim,) or std.shape != (self.action_dim,):
-            raise ValueError(f"action normalisation must have {self.action_dim} entries, got {tuple(mean.shape)}")
-        self.action_mean.copy_(mean)
-        self.action_std.copy_(std.clamp_min(1e-3))
-
-    def to_flow_units(self, actions: th.Tensor) -> th.Tensor:
-        return (actions - self.action_mean) / self.action_std if self.standardize else actions
-
-    def from_flow_units(self, x: th.Tensor) -> th.Tensor:
-        return x * self.action_std + self.action_mean if self.standardize else x
+        self._init_standardization(action_dim, standardize)
 
     def velocity(self, x: th.Tensor, tau: th.Tensor, z: th.Tensor) -> th.Tensor:
         time = self.time_mlp(timestep_embedding(tau, self.position.shape[-1]))[:, None]
