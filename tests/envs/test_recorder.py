@@ -295,9 +295,39 @@ def test_evaluate_arguments(evaluate_module, capsys):
     assert (args.obs_mode, args.action_chunk) == ("rgb", 10)
     assert evaluate_module.parse_args(["--policy", "expert", "--obs-mode", "rgb"]).obs_mode == "rgb"
     assert evaluate_module.parse_args(["--policy", "expert", "--expert-reference", "tcp"]).expert_reference == "tcp"
+    args = evaluate_module.parse_args(["--policy", "expert", "--expert", "markov", "--action-reference", "clamped"])
+    assert (args.expert, args.action_reference, args.expert_reference) == ("markov", "clamped", None)
+    assert evaluate_module.parse_args(["--policy", "random"]).action_reference == "target"  # CALVIN's
     for argv, message in ((["--policy", "expert", "--action-chunk", "10"], "the expert acts on the 7-D env"),
                           (["--policy", "random", "--expert-reference", "tcp"], "is for --policy expert"),
-                          (["--workers", "0"], "--workers must be a positive int")):
+                          (["--workers", "0"], "--workers must be a positive int"),
+                          (["--policy", "random", "--expert", "markov"], "is for --policy expert"),
+                          (["--policy", "expert", "--expert", "markov", "--expert-reference", "tcp"],
+                           "the Markov expert computes from the observation")):
         with pytest.raises(SystemExit):
             evaluate_module.parse_args(argv)
         assert message in capsys.readouterr().err
+
+
+def test_a_model_brings_its_env_options_to_the_evaluation(evaluate_module, tmp_path, capsys):
+    """A policy trained under the clamped reference on layout frames is evaluated in that env, and a contradicting
+    flag is refused."""
+    import gymnasium as gym
+    import torch as th
+
+    from tempo_sb3 import VLAPolicy
+
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, layout_obs=True)
+    th.manual_seed(0)
+    policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8, env_options={
+        "action_reference": "clamped"}, backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1),
+        expert_kwargs=dict(width=8))
+    policy.save(str(tmp_path / "p.pt"))
+    args = evaluate_module.parse_args(["--model", str(tmp_path / "p.pt")])
+    assert (args.action_reference, args.layout_obs) == ("clamped", True)
+    made = evaluate_module.make_env("D", args.obs_mode, args.action_chunk, None, "eval", 0, args.action_reference,
+                                    args.layout_obs)
+    assert made.unwrapped.robot.action_reference == "clamped" and "layout_obs" in made.observation_space.spaces
+    with pytest.raises(SystemExit):
+        evaluate_module.parse_args(["--model", str(tmp_path / "p.pt"), "--action-reference", "tcp"])
+    assert "the model was built for clamped" in capsys.readouterr().err
