@@ -39,8 +39,8 @@ SFT=(--backbone state --targets expert --standardize-actions --mask-padding --st
      --no-progress --policy-kwargs '{"backbone_kwargs": {"egocentric": true, "film": true}}')
 
 base() {  # ABC -> D: recordings on A, B, C with the Markov expert, SFT, evaluation on all 1000 chains of D
-  $PY -m envs.demos --scenes A B C --episodes 125 --seed 0 --out $DATA/markov_abc $REC &
-  $PY -m envs.demos --scenes A B C --episodes 125 --seed 1 --out $DATA/markov_abc_s1 $REC; wait
+  $PY -m envs.demos --scenes A B C --episodes 80 --seed 0 --out $DATA/markov_abc $REC &
+  $PY -m envs.demos --scenes A B C --episodes 80 --seed 1 --out $DATA/markov_abc_s1 $REC; wait
   [ -e $RUNS/sft/markov_abc/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 \
     --out $RUNS/sft/markov_abc "${SFT[@]}"
   done_or $R/eval_sft_markov_abc_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc/policy.pt --scene D \
