@@ -28,8 +28,8 @@ expert() {
 }
 
 fit() {
-  $PY -m envs.demos --scenes D --episodes 60 --seed 100 --out $DATA/markov_d_fit_train $REC &
-  $PY -m envs.demos --scenes D --episodes 20 --seed 101 --out $DATA/markov_d_fit_test $REC; wait
+  $PY -m envs.demos --scenes D --episodes 30 --seed 100 --out $DATA/markov_d_fit_train $REC &
+  $PY -m envs.demos --scenes D --episodes 10 --seed 101 --out $DATA/markov_d_fit_test $REC; wait
   done_or $R/markov_fit_D.txt || $PY experiments/markov_fit.py --train $DATA/markov_d_fit_train \
     --test $DATA/markov_d_fit_test > $R/markov_fit_D.txt
   cat $R/markov_fit_D.txt
