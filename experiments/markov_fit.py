@@ -76,9 +76,12 @@ def frames(directories) -> dict[str, np.ndarray]:
 
 
 def fit(inputs: np.ndarray, targets: np.ndarray, steps: int, seed: int) -> nn.Module:
-    """An MLP (3 x 256, inputs standardised) trained by Adam on the squared error."""
+    """An MLP (3 x 256, inputs standardised; constant ones left as they are) trained by Adam on the squared error."""
     th.manual_seed(seed)
-    mean, std = inputs.mean(0), inputs.std(0) + 1e-6
+    # A feature constant over the training frames (a block that never left its slot) keeps its scale: dividing
+    # by its ~0 spread would blow up any held-out frame where it differs.
+    mean, std = inputs.mean(0), inputs.std(0)
+    std = np.where(std < 1e-3, 1.0, std).astype(np.float32)
     model = nn.Sequential(Standardize(mean, std), nn.Linear(inputs.shape[1], 256), nn.ReLU(), nn.Linear(256, 256),
                           nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, targets.shape[1]))
     optimizer = th.optim.Adam(model.parameters(), lr=1e-3)
