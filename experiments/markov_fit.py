@@ -7,8 +7,8 @@ The expert computes each action from the commanded target pose (``experiments/ta
 ``robot_obs`` does not hold. A recording does not store it either, but it can be rebuilt: each episode starts from a
 reset, where the target is put on the TCP, and every recorded action then moves it (``Robot.apply_relative_action``:
 position clipped to the workspace, orientation wrapped). Three MLPs of the same size regress the next action (7-D)
-on the same frames (successful segments, unperturbed actions): one on ``robot_obs``, ``scene_obs`` and the task's
-one-hot; one on the same plus target - TCP (position and orientation); one on the same plus the ``HISTORY``
+on the same frames (successful segments, unperturbed actions): one on ``robot_obs``, ``scene_obs`` (and
+``layout_obs`` where the recordings hold it: all of them must, or none) and the task's one-hot; one on the same plus target - TCP (position and orientation); one on the same plus the ``HISTORY``
 actions sent before the frame (zeros before the episode's first), which a policy could be given, as it sent them.
 Language is left out on purpose (the task is given exactly), so that what the first cannot fit is what the
 observation does not determine. The table gives the held-out mean squared error and R^2 of each, overall and for
@@ -66,7 +66,8 @@ def frames(directories) -> dict[str, np.ndarray]:
                 span = span[~shard["perturbed"][span]]
                 task = np.zeros((len(span), len(TASKS)), np.float32)
                 task[:, TASKS.index(seg["task"])] = 1
-                parts["observed"].append(np.concatenate([robot[span], shard["scene_obs"][span], task], axis=1))
+                layout = [shard["layout_obs"][span]] if "layout_obs" in shard else []  # where the parts stand
+                parts["observed"].append(np.concatenate([robot[span], shard["scene_obs"][span], *layout, task], axis=1))
                 parts["lag"].append(lag[span])
                 parts["history"].append(history[span])
                 parts["action"].append(actions[span])
