@@ -27,7 +27,7 @@ from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import HOME_YAW, J7_LIMIT, _azimuth
 from envs.experts.pick_place import (APPROACH, CLEARANCE, DRAWER_WALL, MAX_GRASP_WIDTH, TABLE_EDGE_Y, TILTS, Box,
                                      hand_collides, tcp_rotation)
-from envs.robot import wrap_angle
+from envs.robot import BASE_POSITION, wrap_angle
 from envs.scene import CABINET_TOP, CABINET_Y, DRAWER_KNOB, DRAWER_SIZE, TABLE_TOP
 from envs.scene_configs import BLOCKS
 
@@ -38,6 +38,10 @@ GRASP_REACH = 0.006  # m from the grasp point at which the fingers close
 TRAVEL_Z = 0.56  # TCP height of travel over the table (clears blocks, a stack of two and the drawer's walls)
 LIFT = 0.09  # m above its resting height the lifted block's centre goes (the oracle needs > 0.05)
 CARRY_BOTTOM = TABLE_TOP + 0.07  # a carried block's bottom travels this high (clears the blocks on the table)
+# The arm's reach: the wrist (WRIST m up the hand's axis from the TCP) within REACH of the shoulder (joint 2).
+SHOULDER = np.asarray(BASE_POSITION) + [0.0, 0.0, 0.333]
+WRIST, REACH = 0.25, 0.785
+DROP_HIGH = 0.05  # m above the drawer's floor from which a block is let fall, at most (a leaning hand)
 
 
 # --- reading the view -----------------------------------------------------------------------------------------
@@ -73,9 +77,9 @@ def in_drawer(view: View, color: str) -> bool:
                 and pos[2] < TABLE_TOP - 0.04)
 
 
-def _boxes(view: View, ignore: str) -> list[Box]:
+def _boxes(view: View, ignore: str, floor: bool = True) -> list[Box]:
     """The table's collision boxes that a grasp can meet (as built by envs/scene.py: top, cabinet walls and roof,
-    door, drawer tray), and the other blocks, grown by CLEARANCE."""
+    door, drawer tray, its floor unless not ``floor``), and the other blocks, grown by CLEARANCE."""
     eye, cfg = np.eye(3), view.cfg
     spans = [((-0.44, -0.18, TABLE_TOP - 0.04), (0.44, 0.18, TABLE_TOP))]  # table top
     lo, hi = cfg.compartment_center("slider_left") - 0.14, cfg.compartment_center("slider_right") + 0.14
@@ -87,7 +91,8 @@ def _boxes(view: View, ignore: str) -> list[Box]:
     door = view.parts["slide_handle"][0]
     spans.append(((door - 0.13, y0 - 0.015, 0.445), (door + 0.13, y0 - 0.005, 0.555)))
     o, (w, d, h), t = _drawer_origin(view), DRAWER_SIZE, DRAWER_WALL
-    for a, b in [((-w / 2, -d / 2, 0), (w / 2, d / 2, t)), ((-w / 2, -d / 2, 0), (w / 2, -d / 2 + t, h - t)),
+    for a, b in [((-w / 2, -d / 2, 0), (w / 2, d / 2, t if floor else 0)),
+                 ((-w / 2, -d / 2, 0), (w / 2, -d / 2 + t, h - t)),
                  ((-w / 2, d / 2 - t, 0), (w / 2, d / 2, h - t)), ((-w / 2, -d / 2, 0), (-w / 2 + t, d / 2, h - t)),
                  ((w / 2 - t, -d / 2, 0), (w / 2, d / 2, h - t))]:
         spans.append((o + a, o + b))
@@ -111,6 +116,13 @@ def _safe_yaw(view: View, yaw: float, xy) -> float:
                      + (10.0 if abs(_j7_after(view, y, xy)) > J7_LIMIT else 0.0)))
 
 
+def _reach(tcp, rot: Rotation) -> float:
+    """How far the wrist is from the shoulder with the TCP at ``tcp`` turned ``rot``: the arm's IK stops short
+    beyond REACH (measured: a hand pointing down gets no further than x 0.34-0.37 over the table's right end)."""
+    wrist = np.asarray(tcp, float) - WRIST * rot.as_matrix()[:, 2]
+    return float(np.linalg.norm(wrist - SHOULDER))
+
+
 def grasp_pose(view: View, color: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(TCP point, Euler, entry offset) of the cheapest grasp whose open hand is clear of the obstacles at the grasp
     and on the way down to it: ``pick_place.grasp_candidates`` and ``plan_grasp`` computed from the view."""
@@ -119,6 +131,7 @@ def grasp_pose(view: View, color: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
     size = 2 * box.half
     boxes = [b for b in _boxes(view, color) if np.all(np.abs(b.center - box.center)
                                                        <= np.abs(b.rot) @ b.half + 0.25)]
+    far = _reach(np.r_[box.center[:2], TRAVEL_Z], Rotation.from_euler("xyz", (np.pi, 0.0, 0.0))) > REACH
     candidates = []
     for axis in range(3):
         if axis == vertical or size[axis] > MAX_GRASP_WIDTH:
@@ -130,14 +143,27 @@ def grasp_pose(view: View, color: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
         for tilt in TILTS:
             rot = tcp_rotation(yaw, tilt)
             signed = tilt if -rot.as_matrix()[1, 2] <= 0 else -tilt  # lean toward -y (the robot)
-            for slide in np.unique(np.round(np.linspace(-slack, slack, 5), 4)):
-                for squeeze in (0.0, -0.012, 0.012):
-                    for high in (0.0, 0.012):
-                        cost = (abs(wrap_angle(yaw - HOME_YAW)) * 0.1 + tilt * 0.5 + abs(slide) * 3 + abs(squeeze) * 3
-                                + high * 5 + (0.05 if size[axis] > 0.045 else 0.0))
-                        offset = np.zeros(3)
-                        offset[along], offset[axis] = slide, squeeze
-                        candidates.append((cost, yaw, signed, offset, high + (0.006 if tilt else 0.0)))
+            signs = [signed]
+            if far and tilt:  # out at the arm's reach: also the lean that points the fingers away from its base
+                outward = box.center[:2] - BASE_POSITION[:2]
+                away = tilt if tcp_rotation(yaw, tilt).as_matrix()[:2, 2] @ outward > 0 else -tilt
+                signs += [away] if away != signed else []
+            for lean in signs:
+                for slide in np.unique(np.round(np.linspace(-slack, slack, 5), 4)):
+                    for squeeze in (0.0, -0.012, 0.012):
+                        for high in (0.0, 0.012):
+                            cost = (abs(wrap_angle(yaw - HOME_YAW)) * 0.1 + tilt * 0.5 + abs(slide) * 3
+                                    + abs(squeeze) * 3 + high * 5 + (0.05 if size[axis] > 0.045 else 0.0))
+                            offset = np.zeros(3)
+                            offset[along], offset[axis] = slide, squeeze
+                            lift = high + (0.006 if tilt else 0.0)
+                            if far:  # beyond the reach at the grasp or over its entry: only if nothing else fits
+                                rot = tcp_rotation(yaw, lean)
+                                point = box.center + box.rot @ offset + [0.0, 0.0, lift]
+                                over = point - APPROACH * rot.as_matrix()[:, 2]
+                                over[2] = max(over[2], TRAVEL_Z)
+                                cost += 1.0 if max(_reach(point, rot), _reach(over, rot)) > REACH else 0.0
+                            candidates.append((cost, yaw, lean, offset, lift))
     candidates.sort(key=lambda c: c[0])
     backs = np.array([0.0, 0.02, 0.04, 0.06, APPROACH])[:, None]
     first = None
@@ -162,11 +188,22 @@ def get_block(view: View, color: str) -> np.ndarray:
         if near < 0.02 and view.width > view.block_size(color)[1] + 0.002:  # still closing on it
             return stay(view, euler, CLOSE)
         return stay(view, view.euler, OPEN)  # closed on nothing, or on something else: let go in place
-    if view.width < FINGERS_OPEN and any(view.distance(view.block(c)[0]) < HELD_REACH for c in BLOCKS):
+    if EMPTY_GAP < view.width < FINGERS_OPEN and any(view.distance(view.block(c)[0]) < HELD_REACH for c in BLOCKS):
         return stay(view, view.euler, OPEN)  # still opening round a block: a just-released block is left alone
+    # (Fingers nearly shut are round no block: one jammed against a block's side (the previous subtask pushed it)
+    # does not open until the hand moves off, so it goes on to the approach, which rises first.)
     if near < GRASP_REACH and view.turned_to(euler, 0.08):
         return stay(view, euler, CLOSE)
     return approach(view, point, euler, OPEN, entry=entry, travel_z=TRAVEL_Z, leg=0.012, orn_tolerance=0.1)
+
+
+def level_euler(view: View, color: str) -> np.ndarray:
+    """The TCP orientation that holds the held block level (its most vertical axis straight up), from the current
+    one (``pick_place._carry_euler``): keeps a tilted grasp tilted, and turns back a hand the IK lets roll away."""
+    box = _box(view, color)
+    up = box.rot[:, int(np.argmax(np.abs(box.rot[2])))]
+    level, _ = Rotation.align_vectors([[0.0, 0.0, 1.0]], [up * np.sign(up[2])])
+    return (level * Rotation.from_euler("xyz", view.euler)).as_euler("xyz")
 
 
 def carry(view: View, color: str, goal, euler=None, speed: float = 1.0) -> np.ndarray:
@@ -214,7 +251,10 @@ def lift_block(color: str, surface: str):
 # --- place in the drawer ------------------------------------------------------------------------------------------
 def drawer_drop_point(view: View, color: str) -> np.ndarray:
     """``pick_place.drawer_drop_point`` from the view: the tray's exposed part, midway between its front wall and
-    the table top's edge (with the block's extent, the hand's and a margin), 1 cm above the floor."""
+    the table top's edge (with the block's extent, the hand's and a margin), 1 cm above the floor. A hand that leans
+    (the 55 deg grasp from the sliding cabinet) would meet the front wall down there: then the spot along the tray
+    and the height (up to DROP_HIGH above the floor) at which the hand, held as it is now, clears the walls and the
+    table top (``hand_collides``), the lowest first."""
     o = _drawer_origin(view)
     box = _box(view, color)
     reach = np.abs(box.rot) @ box.half
@@ -224,7 +264,21 @@ def drawer_drop_point(view: View, color: str) -> np.ndarray:
     lo = front + reach[1] + 0.01
     hi = min(TABLE_EDGE_Y - reach[1] - 0.01, TABLE_EDGE_Y - hand_y - 0.01 + box.center[1] - view.tcp[1])
     y = (lo + hi) / 2 if lo < hi else lo
-    return np.array([o[0], y, o[2] + DRAWER_WALL + reach[2] + 0.01])
+    floor_z = o[2] + DRAWER_WALL + reach[2]
+    drop = np.array([o[0], y, floor_z + 0.01])
+    if abs(wrap_angle(view.euler[0] - np.pi)) + abs(view.euler[1]) < 0.2:  # upright: the scripted expert's point
+        return drop
+    rot = Rotation.from_euler("xyz", view.euler)
+    hand = view.tcp - box.center  # the TCP relative to the block, as it is held now
+    boxes = _boxes(view, color, floor=False)
+    top = min(TABLE_EDGE_Y - reach[1] - 0.01, y + 0.06)
+    ys = [y] + ([] if top <= lo else list(np.linspace(top, lo, 7)))
+    for above in np.arange(0.01, DROP_HIGH + 1e-6, 0.005):
+        for spot in ys:
+            point = np.array([o[0], spot, floor_z + above])
+            if not hand_collides(point + hand + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.03]], rot, boxes):
+                return point
+    return drop + [0.0, 0.0, DROP_HIGH - 0.01]
 
 
 def _loose_block(view: View, exclude) -> str:
@@ -238,11 +292,12 @@ def place_in_drawer(view: View) -> np.ndarray:
     if color is None:  # let go over the drawer (the oracle fires), or dropped on the way: pick it up again
         return get_block(view, _loose_block(view, lambda c: in_drawer(view, c)))
     drop = drawer_drop_point(view, color)
-    move = carry_over(view, color, drop, view.euler, CARRY_BOTTOM)
+    euler = level_euler(view, color)
+    move = carry_over(view, color, drop, euler, CARRY_BOTTOM)
     if move is not None:
         return move
     if view.block(color)[0][2] > drop[2] + 0.005:  # over the drop point: lower it
-        return carry(view, color, drop - [0, 0, 0.01], speed=0.7)
+        return carry(view, color, drop - [0, 0, 0.01], euler, speed=0.7)
     return stay(view, view.euler, OPEN)  # on the floor, or 1 cm above it: let go
 
 
