@@ -12,22 +12,65 @@ import numpy as np
 
 from envs.experts.articulated import (AXIS, DRAWER_TILT, FINGER_HALF_DEPTH, FINGER_TIP, KNOB_GRASP_YAW, PUSH_YAW,
                                       SLIDER_TILT, SWITCH_TILT, fingertip_edges, tilted_euler)
-from envs.experts.markov.moves import approach, engaged, push_along
+from envs.experts.markov.moves import approach, engaged, in_cabinet_front, push_along
 from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import down_euler
-from envs.scene import DRAWER_KNOB, SLIDE_HANDLE_SIZE, SWITCH_LEVER
+from envs.scene import CABINET_TOP, CABINET_Y, DRAWER_KNOB, SLIDE_HANDLE_SIZE, SWITCH_LEVER
 
 FINGERS_OPEN = 0.07  # a gap above this counts as open
 KNOB_HELD = 0.012  # closed on the 2 cm knob the gap stays above this; closed on nothing it goes to zero
 GRASP_REACH = 0.008  # m from the grasp point at which the fingers close
 
 
+# --- a block left between the fingers -------------------------------------------------------------------------
+def hand_rotation(euler) -> np.ndarray:
+    """PyBullet's Euler convention, R = Rz(yaw) Ry(pitch) Rx(roll) (a copy of cabinet.rotation): the TCP frame's
+    x is the fingers' depth, y the closing direction, z the fingers' direction."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(euler), np.sin(euler)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def block_in_fingers(view: View) -> bool:
+    """Whether a block's centre lies between the fingers (a skill before this one ended holding it, or with the
+    fingers just opened round it): closing them would take it along."""
+    if view.width < 0.015:
+        return False
+    rot = hand_rotation(view.euler)
+    for pos, _ in view.blocks.values():
+        local = rot.T @ (np.asarray(pos, float) - view.tcp)
+        if abs(local[0]) < 0.045 and abs(local[1]) < view.width / 2 and -0.03 < local[2] < 0.05:
+            return True
+    return False
+
+
+def let_go(view: View) -> np.ndarray | None:
+    """For skills that work with closed fingers: a block between them is let go first (the fingers open where
+    they are), then the open hand leaves it (out of the cabinet toward the robot, else up); None if none is."""
+    if not block_in_fingers(view):
+        return None
+    if view.gripper < 0 or view.width < FINGERS_OPEN:
+        return stay(view, view.euler, OPEN)
+    tcp = view.tcp
+    if in_cabinet_front(view) and tcp[2] < CABINET_TOP + 0.05:
+        return move_toward(view, (tcp[0], CABINET_Y[0] - 0.06, tcp[2]), view.euler, OPEN, speed=0.6)
+    return move_toward(view, tcp + [0.0, 0.0, 0.05], view.euler, OPEN, speed=0.6)
+
+
 # --- drawer ---------------------------------------------------------------------------------------------------
+# Travel height to the drawer front: a hand that starts low (at the cabinet, beside a block) rises to it before it
+# travels; at the scripted expert's 0.45 the fingertips would skim the table top and catch the button (top 0.47)
+# or a block. 0.56 is blocks.SAFE_Z: the fingertips clear a stacked block.
+DRAWER_TRAVEL_Z = 0.56
 def open_drawer(view: View) -> np.ndarray:
     """Grasp the knob and pull toward the robot."""
     euler = tilted_euler(KNOB_GRASP_YAW, DRAWER_TILT)
     grasp = view.parts["drawer_handle"] + np.array([0.0, -0.005, 0.0])
     near = view.distance(grasp)
+    release = let_go(view)
+    if release is not None:
+        return release
     if view.gripper < 0 and near < 0.02:
         if view.width > 0.03:  # still closing
             return stay(view, euler, CLOSE)
@@ -36,7 +79,7 @@ def open_drawer(view: View) -> np.ndarray:
         return stay(view, euler, OPEN)  # closed on nothing: let go, then come again
     if near < GRASP_REACH and view.turned_to(euler, 0.1):
         return stay(view, euler, CLOSE if view.width > FINGERS_OPEN else OPEN)
-    return approach(view, grasp, euler, OPEN, travel_z=0.45, leg=0.015)
+    return approach(view, grasp, euler, OPEN, travel_z=DRAWER_TRAVEL_Z, leg=0.015)
 
 
 def close_drawer(view: View) -> np.ndarray:
@@ -45,9 +88,12 @@ def close_drawer(view: View) -> np.ndarray:
     knob = view.parts["drawer_handle"]
     front = knob[1] + DRAWER_KNOB[1][1] / 2
     contact = np.array([knob[0] - 0.05, front - FINGER_HALF_DEPTH - 0.003, knob[2] + 0.007 + FINGER_TIP])
+    release = let_go(view)
+    if release is not None:
+        return release
     if engaged(view, contact, (0, 1, 0)):
         return push_along(view, contact, (0, 1, 0), euler, CLOSE, lead=0.03, speed=0.7)
-    return approach(view, contact - [0, 0.01, 0], euler, CLOSE, travel_z=0.45, leg=0.012)
+    return approach(view, contact - [0, 0.01, 0], euler, CLOSE, travel_z=DRAWER_TRAVEL_Z, leg=0.012)
 
 
 # --- sliding door ---------------------------------------------------------------------------------------------
@@ -60,6 +106,9 @@ def _move_slider(view: View, sign: int) -> np.ndarray:
     y = handle[1] + SLIDE_HANDLE_SIZE[1] / 2 - 0.003 - front_edge[1]
     contact = np.array([handle[0] + sign * side, y, handle[2] - SLIDE_HANDLE_SIZE[2] / 2 + 0.01 + FINGER_TIP])
     direction = (-sign, 0.0, 0.0)
+    release = let_go(view)
+    if release is not None:
+        return release
     if engaged(view, contact, direction, across=0.015):
         return push_along(view, contact, direction, euler, CLOSE, lead=0.03, speed=0.7)
     return approach(view, contact + [sign * 0.01, 0, 0], euler, CLOSE, travel_z=0.62, leg=0.012)
@@ -82,6 +131,9 @@ def _press_button(view: View, led_goal: int) -> np.ndarray:
     euler = down_euler(PUSH_YAW)
     contact = view.parts["button_top"] + np.array([0.0, 0.0, FINGER_TIP])
     over = contact + np.array([0.0, 0.0, 0.06])
+    release = let_go(view)
+    if release is not None:
+        return release
     if view.led == led_goal or (view.button > BUTTON_BOTTOM and view.xy_distance(contact) < 0.02):
         return move_toward(view, over, euler, CLOSE)
     if engaged(view, contact, (0, 0, -1), across=0.01, behind=0.02, ahead=0.03):
@@ -106,6 +158,9 @@ def turn_on_lightbulb(view: View) -> np.ndarray:
     contact = center + [0, -half[1] - 0.002, -half[2] + 0.003] - front_edge
     tip = view.tcp + front_edge
     over_top = tip[2] > center[2] + half[2] - 0.002 and tip[1] > center[1] - half[1]
+    release = let_go(view)
+    if release is not None:
+        return release
     if engaged(view, contact, AXIS, across=0.012) and not over_top:
         return push_along(view, contact, AXIS, euler, CLOSE, lead=0.03, press=(0, 0.005, 0), speed=0.5)
     return approach(view, contact - [0, 0.005, 0], euler, CLOSE, entry=(0, -0.03, 0), travel_z=0.62)
@@ -117,6 +172,9 @@ def turn_off_lightbulb(view: View) -> np.ndarray:
     _, back_edge = fingertip_edges(SWITCH_TILT)
     center, half = view.parts["switch_lever"], np.array(SWITCH_LEVER[1]) / 2
     contact = center + [0, -0.005, half[2]] - back_edge
+    release = let_go(view)
+    if release is not None:
+        return release
     if engaged(view, contact, -AXIS, across=0.012):
         return push_along(view, contact, -AXIS, euler, CLOSE, lead=0.03, press=(0, 0, -0.005), speed=0.5)
     return approach(view, contact + [0, 0, 0.005], euler, CLOSE, entry=(0, -0.04, 0.02), travel_z=0.62)

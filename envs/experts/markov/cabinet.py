@@ -31,7 +31,7 @@ from envs.experts.cabinet import (BLOCK_GAP, DOOR_CLEARANCE, DOOR_EXTRA, DOOR_HA
                                   LIFT_HEIGHT, LIFT_IN_CABINET, OUT_Y, PLACE_CLEARANCE, PLACE_TILTS, PREGRASP,
                                   SLIDER_TILT, SLOT_Y, STAGE_Y, STAGE_Z, TRAVEL_Y, VIA_TILT, VIA_Y, VIA_Z, WALL, WALL_OFFSET,
                                   approach_axis, grasp_azimuth, hand_out_y, long_axis_slope, tilted_euler)
-from envs.experts.markov.articulated import FINGERS_OPEN, move_slider_left, move_slider_right
+from envs.experts.markov.articulated import FINGERS_OPEN, let_go, move_slider_left, move_slider_right
 from envs.experts.markov.moves import approach, engaged, get_clear, on_segment, push_along
 from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import down_euler
@@ -279,6 +279,9 @@ def drawer_candidate(view: View) -> str | None:
 
 def push_into_drawer(view: View) -> np.ndarray:
     euler = down_euler(PUSH_YAW)  # fingers closing along x: 2.4 cm wide along x, 2 cm deep along y
+    release = let_go(view)  # a block left between the fingers (a rotation ends holding it): let go first
+    if release is not None:
+        return release
     color = drawer_candidate(view)
     if color is None:  # nothing left on the table top (the block is falling): up and out of the way
         return clear_or_stay(view, PUSH_SAFE_Z, euler, CLOSE)
