@@ -12,7 +12,7 @@ import numpy as np
 
 from envs.experts.articulated import (AXIS, DRAWER_TILT, FINGER_HALF_DEPTH, FINGER_TIP, KNOB_GRASP_YAW, PUSH_YAW,
                                       SLIDER_TILT, SWITCH_TILT, fingertip_edges, tilted_euler)
-from envs.experts.markov.moves import approach, engaged, in_cabinet_front, push_along
+from envs.experts.markov.moves import approach, block_in_fingers, engaged, in_cabinet_front, push_along
 from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import down_euler
 from envs.scene import CABINET_TOP, CABINET_Y, DRAWER_KNOB, SLIDE_HANDLE_SIZE, SWITCH_LEVER
@@ -23,28 +23,6 @@ GRASP_REACH = 0.008  # m from the grasp point at which the fingers close
 
 
 # --- a block left between the fingers -------------------------------------------------------------------------
-def hand_rotation(euler) -> np.ndarray:
-    """PyBullet's Euler convention, R = Rz(yaw) Ry(pitch) Rx(roll) (a copy of cabinet.rotation): the TCP frame's
-    x is the fingers' depth, y the closing direction, z the fingers' direction."""
-    (cr, cp, cy), (sr, sp, sy) = np.cos(euler), np.sin(euler)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def block_in_fingers(view: View) -> bool:
-    """Whether a block's centre lies between the fingers (a skill before this one ended holding it, or with the
-    fingers just opened round it): closing them would take it along."""
-    if view.width < 0.015:
-        return False
-    rot = hand_rotation(view.euler)
-    for pos, _ in view.blocks.values():
-        local = rot.T @ (np.asarray(pos, float) - view.tcp)
-        if abs(local[0]) < 0.045 and abs(local[1]) < view.width / 2 and -0.03 < local[2] < 0.05:
-            return True
-    return False
-
-
 def let_go(view: View) -> np.ndarray | None:
     """For skills that work with closed fingers: a block between them is let go first (the fingers open where
     they are), then the open hand leaves it (out of the cabinet toward the robot, else up); None if none is."""

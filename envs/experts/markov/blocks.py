@@ -24,7 +24,7 @@ import numpy as np
 from envs.experts.blocks import (ALIGN_MAX, APPROACH, BACK_WALL_Y, BUTTON_PLATE_HALF, DOOR_FRONT_Y, FINGER_OPEN_HALF_GAP,
                                  FINGERS_HALF, HAND_HALF, PUSH_GAP, PUSH_Z, ROTATE_CLEARANCE, SAFE_Z, TABLE_FRONT_Y,
                                  TABLE_HALF_X, Box, boxes_overlap, closing_angle, push_face)
-from envs.experts.markov.moves import approach, engaged, get_clear, push_along
+from envs.experts.markov.moves import approach, block_in_fingers, engaged, get_clear, push_along
 from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import J7_LIMIT, down_euler
 from envs.robot import BASE_POSITION, wrap_angle
@@ -76,8 +76,9 @@ def turn_to(view: View, yaw: float) -> float:
 
 
 def let_go(view: View) -> np.ndarray | None:
-    """Closed on something low (a block a previous subtask left in the hand): open on the spot; None otherwise."""
-    if view.gripper < 0 and view.width > EMPTY and view.tcp[2] < SAFE_Z - 0.02:
+    """Closed on something (a block a previous subtask left in the hand, low or, after an unstack, lifted): open on
+    the spot; None otherwise. A held block is dropped where it is rather than carried, so that no plan is kept."""
+    if view.gripper < 0 and view.width > EMPTY and (view.tcp[2] < SAFE_Z - 0.02 or block_in_fingers(view)):
         return stay(view, view.euler, OPEN)
     return None
 
