@@ -3,7 +3,10 @@
 # output exists (the recorder and SFT resume by themselves). One long job at a time on the 2 cores.
 #   bash experiments/markov_base.sh expert     # the expert on CALVIN's chains: D (1000), A, B, C (100 each)
 #   bash experiments/markov_base.sh fit        # markov_fit on fresh D recordings
-#   bash experiments/markov_base.sh base       # recordings on A, B, C, SFT, one DAgger round, SFT
+#   bash experiments/markov_base.sh base       # recordings on A, B, C, SFT, evaluation on the 1000 chains of D
+#   bash experiments/markov_base.sh dagger     # one DAgger round from that base, SFT, evaluation
+#   bash experiments/markov_base.sh seed1      # the base's SFT again with seed 1, evaluation
+# Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -35,7 +38,7 @@ fit() {
   cat $R/markov_fit_D.txt
 }
 
-SFT=(--backbone state --targets expert --standardize-actions --mask-padding --steps 12500 --threads 2 --ema 0.999
+SFT=(--backbone state --targets expert --standardize-actions --mask-padding --steps 12500 --threads ${THREADS:-2} --ema 0.999
      --no-progress --policy-kwargs '{"backbone_kwargs": {"egocentric": true, "film": true}}')
 
 base() {  # ABC -> D: recordings on A, B, C with the Markov expert, SFT, evaluation on all 1000 chains of D
@@ -56,6 +59,13 @@ dagger() {  # one DAgger round from the base: the policy drives half the segment
     $DATA/markov_abc_s1 $DATA/markov_abc_dagger $DATA/markov_abc_dagger_s1 --out $RUNS/sft/markov_abc_dagger "${SFT[@]}"
   done_or $R/eval_sft_markov_abc_dagger_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_dagger/policy.pt \
     --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_dagger_D_1000.json
+}
+
+seed1() {  # the base's recipe with SFT seed 1 on the same recordings
+  [ -e $RUNS/sft/markov_abc_s1/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 \
+    --out $RUNS/sft/markov_abc_s1 --seed 1 "${SFT[@]}"
+  done_or $R/eval_sft_markov_abc_seed1_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_s1/policy.pt \
+    --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_seed1_D_1000.json
 }
 
 "$@"
