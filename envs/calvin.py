@@ -113,6 +113,11 @@ class CalvinReplicaEnv(ReplicaEnv):
         self._steps = 0
         self._last_success = False
 
+    @property
+    def action_reference(self) -> str:
+        """What a relative action is added to (envs.robot.ACTION_REFERENCES)."""
+        return self.robot.action_reference
+
     # --- chains ------------------------------------------------------------------------------------------------
     @property
     def eval_chains(self):

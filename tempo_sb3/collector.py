@@ -314,9 +314,25 @@ def _pretrained_parts(path, policy_kwargs: dict, env) -> tuple[dict, dict]:
     if theirs != ours or saved.action_space.shape != env.action_space.shape:
         raise ValueError(f"the pretrained policy {path} was built for observations {theirs} and "
                          f"{saved.action_space.shape} chunks; the env gives {ours} and {env.action_space.shape}")
+    _check_action_reference(path, saved, env)
     kwargs = {k: v for k, v in saved._get_constructor_parameters().items()
               if k not in ("observation_space", "action_space", "normalize_images")}
     clash = {k for k in policy_kwargs if k in kwargs and policy_kwargs[k] != kwargs[k]}
     if clash:
         raise ValueError(f"policy_kwargs {sorted(clash)} differ from the pretrained policy's")
     return {**kwargs, **policy_kwargs}, saved.state_dict()
+
+
+def _check_action_reference(path, saved, env) -> None:
+    """A policy trained under one relative-action reference (its ``env_options``) means other motions under another:
+    refused rather than post-trained on actions it never learned. Envs without the option (the real-robot replicas)
+    pass."""
+    wanted = (getattr(saved, "env_options", None) or {}).get("action_reference", "target")
+    try:
+        given = env.get_attr("action_reference")[0] if hasattr(env, "get_attr") else env.get_wrapper_attr(
+            "action_reference")
+    except AttributeError:
+        return
+    if given != wanted:
+        raise ValueError(f"the pretrained policy {path} was trained under action_reference={wanted!r}; the env uses "
+                         f"{given!r} (pass env_kwargs {{'action_reference': {wanted!r}}})")

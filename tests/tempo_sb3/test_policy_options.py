@@ -145,3 +145,20 @@ def test_a_policy_saved_before_the_film_option_loads_with_its_weights():
     policy = load_model(path)
     assert th.equal(policy.backbone.state_in.weight, saved["backbone.state_mlp.0.weight"])
     assert th.equal(policy.backbone.state_out.bias, saved["backbone.state_mlp.2.bias"])
+
+
+def test_post_training_refuses_an_env_under_another_action_reference(tmp_path, layout_env):
+    from tempo_sb3.tempo import TEMPO
+
+    policy = VLAPolicy(layout_env.observation_space, layout_env.action_space, None, **SMALL,
+                       env_options={"action_reference": "clamped"})
+    policy.save(str(tmp_path / "clamped.pt"))
+    with pytest.raises(ValueError, match="action_reference='clamped'"):
+        TEMPO("VLAPolicy", layout_env, pretrained=str(tmp_path / "clamped.pt"), buffer_size=100, learning_starts=10)
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, layout_obs=True,
+                   action_reference="clamped")
+    try:
+        model = TEMPO("VLAPolicy", env, pretrained=str(tmp_path / "clamped.pt"), buffer_size=100, learning_starts=10)
+        assert model.get_env().get_attr("action_reference") == ["clamped"]
+    finally:
+        env.close()
