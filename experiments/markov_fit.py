@@ -7,12 +7,14 @@ The expert computes each action from the commanded target pose (``experiments/ta
 ``robot_obs`` does not hold. A recording does not store it either, but it can be rebuilt: each episode starts from a
 reset, where the target is put on the TCP, and every recorded action then moves it (``Robot.apply_relative_action``:
 position clipped to the workspace, orientation wrapped). Three MLPs of the same size regress the next action (7-D)
-on the same frames (successful segments, unperturbed actions): one on ``robot_obs``, ``scene_obs`` (and
+on the same frames (successful segments: every frame with the expert's own label where the recordings hold it,
+``expert_actions``, else the unperturbed frames and their executed actions): one on ``robot_obs``, ``scene_obs`` (and
 ``layout_obs`` where the recordings hold it: all of them must, or none) and the task's one-hot; one on the same plus target - TCP (position and orientation); one on the same plus the ``HISTORY``
 actions sent before the frame (zeros before the episode's first), which a policy could be given, as it sent them.
 Language is left out on purpose (the task is given exactly), so that what the first cannot fit is what the
 observation does not determine. The table gives the held-out mean squared error and R^2 of each, overall and for
-translation, rotation and gripper.
+translation, rotation and gripper. The target - TCP row is left out for recordings made under another action
+reference than CALVIN's integrating target.
 """
 
 from __future__ import annotations
@@ -59,18 +61,22 @@ def frames(directories) -> dict[str, np.ndarray]:
             positions, eulers = commanded_targets(robot, actions)
             lag = np.concatenate([positions - robot[:, :3], wrap_angle(eulers - robot[:, 3:6])], axis=1)
             history = actions_before(actions, HISTORY).reshape(len(actions), -1)
+            # the expert's own label of every frame where the recording holds it (a perturbed frame's state is
+            # then as good an example as any), else the executed action of the unperturbed frames
+            labels = shard.get("expert_actions")
             for seg in shard["segments"]:
                 if not seg["success"]:
                     continue
                 span = np.arange(seg["start"], seg["end"])
-                span = span[~shard["perturbed"][span]]
+                if labels is None:
+                    span = span[~shard["perturbed"][span]]
                 task = np.zeros((len(span), len(TASKS)), np.float32)
                 task[:, TASKS.index(seg["task"])] = 1
                 layout = [shard["layout_obs"][span]] if "layout_obs" in shard else []  # where the parts stand
                 parts["observed"].append(np.concatenate([robot[span], shard["scene_obs"][span], *layout, task], axis=1))
                 parts["lag"].append(lag[span])
                 parts["history"].append(history[span])
-                parts["action"].append(actions[span])
+                parts["action"].append((actions if labels is None else labels)[span])
     if not parts["action"]:
         raise ValueError(f"no usable frames in {list(map(str, directories))}")
     return {k: np.concatenate(v).astype(np.float32) for k, v in parts.items()}
@@ -132,8 +138,11 @@ def main(argv=None) -> int:
     table.add_column("inputs")
     for name in GROUPS:
         table.add_column(name)
-    for label, extra in (("robot_obs, scene_obs, task", None), ("the same + target - TCP", "lag"),
-                         (f"the same + the {HISTORY} actions before", "history")):
+    rows = [("robot_obs, scene_obs, task", None), ("the same + target - TCP", "lag"),
+            (f"the same + the {HISTORY} actions before", "history")]
+    if any(read_manifest(d)["config"].get("action_reference", "target") != "target" for d in args.train + args.test):
+        rows.pop(1)  # the rebuilt target integrates the actions: only CALVIN's reference does that
+    for label, extra in rows:
         def inputs(data):
             return data["observed"] if extra is None else np.concatenate([data["observed"], data[extra]], axis=1)
 

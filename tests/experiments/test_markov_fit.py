@@ -61,3 +61,20 @@ def test_history_holds_the_actions_before_each_frame(script, recording):
                              & (data["observed"][:, :15] == shard["robot_obs"][t]).all(1))[0])
     np.testing.assert_array_equal(data["history"][row].reshape(script.HISTORY, 7),
                                   shard["rel_actions"][t - script.HISTORY:t])
+
+
+def test_a_markov_recording_is_fitted_on_the_experts_labels_of_every_frame(script, tmp_path):
+    """Where a recording holds ``expert_actions``, the perturbed frames count too, with the expert's label as target."""
+    from envs import demos
+    from tempo_sb3.recordings import iter_segments
+
+    out = tmp_path / "markov"
+    demos.record(out, ["D"], episodes=1, seed=2, noise=1.0, static_resolution=32, gripper_resolution=32,
+                 subtasks_per_episode=3, progress=False, expert="markov", layout_obs=True)
+    segments = [s for s in iter_segments(out) if s["success"]]
+    assert segments and any(s["perturbed"].any() for s in segments)
+    data = script.frames([out])
+    labels = np.concatenate([s["expert_actions"] for s in segments])
+    assert len(data["action"]) == len(labels)
+    np.testing.assert_array_equal(data["action"], labels)
+    assert data["observed"].shape[1] == 15 + 24 + 18 + len(script.TASKS)  # layout_obs among the inputs
