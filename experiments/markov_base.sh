@@ -2,7 +2,7 @@
 # The Markov-expert study (docs/results.md, "A Markov expert"), as a resumable queue: each step is skipped once its
 # output exists (the recorder and SFT resume by themselves). One long job at a time on the 2 cores.
 #   bash experiments/markov_base.sh expert     # the expert on CALVIN's chains: D (1000), A, B, C (100 each)
-#   bash experiments/markov_base.sh fit        # markov_fit on fresh D recordings
+#   bash experiments/markov_base.sh fit        # markov_fit on fresh D recordings (100 training, 20 held-out episodes)
 #   bash experiments/markov_base.sh base       # recordings on A, B, C, SFT, evaluation on the 1000 chains of D
 #   bash experiments/markov_base.sh dagger     # one DAgger round from that base, SFT, evaluation
 #   bash experiments/markov_base.sh seed1      # the base's SFT again with seed 1, evaluation
@@ -30,11 +30,12 @@ expert() {
     --action-reference target --scene D --n-chains 200 --workers 2 --no-progress --json $R/eval_markov_target_D_200.json
 }
 
-fit() {
-  $PY -m envs.demos --scenes D --episodes 30 --seed 100 --out $DATA/markov_d_fit_train $REC &
-  $PY -m envs.demos --scenes D --episodes 10 --seed 101 --out $DATA/markov_d_fit_test $REC; wait
+fit() {  # 100 + 20 fresh D episodes (the training half in two processes), three MLPs of 20k steps each
+  $PY -m envs.demos --scenes D --episodes 50 --seed 100 --out $DATA/markov_d_fit_train $REC &
+  $PY -m envs.demos --scenes D --episodes 50 --seed 102 --out $DATA/markov_d_fit_train_s1 $REC; wait
+  $PY -m envs.demos --scenes D --episodes 20 --seed 101 --out $DATA/markov_d_fit_test $REC
   done_or $R/markov_fit_D.txt || $PY experiments/markov_fit.py --train $DATA/markov_d_fit_train \
-    --test $DATA/markov_d_fit_test > $R/markov_fit_D.txt
+    $DATA/markov_d_fit_train_s1 --test $DATA/markov_d_fit_test --steps 20000 > $R/markov_fit_D.txt
   cat $R/markov_fit_D.txt
 }
 
