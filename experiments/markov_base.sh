@@ -5,6 +5,7 @@
 #   bash experiments/markov_base.sh fit        # markov_fit on fresh D recordings (100 training, 20 held-out episodes)
 #   bash experiments/markov_base.sh base       # recordings on A, B, C, SFT, evaluation on the 1000 chains of D
 #   bash experiments/markov_base.sh dagger     # one DAgger round from that base, SFT, evaluation
+#   bash experiments/markov_base.sh longer     # the base's SFT for 40k steps, evaluation
 #   bash experiments/markov_base.sh seed1      # the base's SFT again with seed 1, evaluation
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -60,6 +61,16 @@ dagger() {  # one DAgger round from the base: the policy drives half the segment
     $DATA/markov_abc_s1 $DATA/markov_abc_dagger $DATA/markov_abc_dagger_s1 --out $RUNS/sft/markov_abc_dagger "${SFT[@]}"
   done_or $R/eval_sft_markov_abc_dagger_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_dagger/policy.pt \
     --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_dagger_D_1000.json
+}
+
+longer() {  # the base's recipe for 40k steps instead of 12.5k (its loss still fell at 12.5k). The measured run
+  # continued the base's checkpoint (cp -r; SFT resumes bit-identically, and the learning rate is constant).
+  [ -e $RUNS/sft/markov_abc_40k/policy.pt ] || { [ -e $RUNS/sft/markov_abc_40k ] || { mkdir -p $RUNS/sft/markov_abc_40k \
+    && cp -r $RUNS/sft/markov_abc/checkpoint.pt $RUNS/sft/markov_abc/tb $RUNS/sft/markov_abc_40k/ 2>/dev/null; } ; \
+    $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 --out $RUNS/sft/markov_abc_40k \
+      "${SFT[@]}" --steps 40000; }
+  done_or $R/eval_sft_markov_abc_40k_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_40k/policy.pt \
+    --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_40k_D_1000.json
 }
 
 seed1() {  # the base's recipe with SFT seed 1 on the same recordings
