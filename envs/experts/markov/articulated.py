@@ -158,13 +158,5 @@ def turn_off_lightbulb(view: View) -> np.ndarray:
     return approach(view, contact + [0, 0, 0.005], euler, CLOSE, entry=(0, -0.04, 0.02), travel_z=0.62)
 
 
-SKILLS = {
-    "open_drawer": open_drawer,
-    "close_drawer": close_drawer,
-    "move_slider_left": move_slider_left,
-    "move_slider_right": move_slider_right,
-    "turn_on_led": turn_on_led,
-    "turn_off_led": turn_off_led,
-    "turn_on_lightbulb": turn_on_lightbulb,
-    "turn_off_lightbulb": turn_off_lightbulb,
-}
+SKILLS = {skill.__name__: skill for skill in (open_drawer, close_drawer, move_slider_left, move_slider_right,
+                                              turn_on_led, turn_off_led, turn_on_lightbulb, turn_off_lightbulb)}
