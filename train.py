@@ -232,7 +232,7 @@ def main(argv=None) -> int:
                        threads=args.threads)
     try:
         summary = train_sft(config, progress=not args.no_progress)
-    except ValueError as error:
+    except (ValueError, FloatingPointError) as error:
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return 2
     Console().print_json(json.dumps(summary))

@@ -11,6 +11,7 @@ loading a recording never runs code from it.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -37,8 +38,15 @@ def read_manifest(directory) -> dict:
 def load_shard(path) -> dict:
     """A shard's arrays (FRAME_KEYS, seg_*), ``scene``/``episode``/``seed`` as Python values, and ``segments``: a list
     of dicts with start, end, task, instruction, success, perturbed, also."""
-    with np.load(path, allow_pickle=False) as data:
-        out = {key: data[key] for key in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {key: data[key] for key in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:  # truncated, foreign or pickled content
+        raise ValueError(f"{path} is not a readable recording shard ({error})") from error
+    for key, values in out.items():  # a NaN frame would train a NaN policy without a word
+        if values.dtype.kind == "f" and not np.isfinite(values).all():
+            raise ValueError(f"{path}: {key} holds non-finite values (NaN or inf) in "
+                             f"{int((~np.isfinite(values)).any(axis=tuple(range(1, values.ndim))).sum())} frames")
     for key, kind in (("scene", str), ("episode", int), ("start_stream", int), ("start_index", int),
                       ("end_reason", str)):
         out[key] = kind(out[key])

@@ -93,6 +93,8 @@ class SFTConfig:
             raise ValueError(f"lang_noise must be in [0, 1] (the embedding has norm 1), got {self.lang_noise!r}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
+        if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and self.minutes > 0):
+            raise ValueError(f"minutes must be > 0 (or None: no time limit), got {self.minutes!r}")
         if not self.demos:
             raise ValueError("no demonstration folders given")
 
@@ -260,6 +262,9 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
             for group in policy.optimizer.param_groups:
                 group["lr"] = _learning_rate(config, step)
             loss = policy.flow_loss(obs, actions, mask)
+            if not th.isfinite(loss):  # stop before the step spoils the weights; the last checkpoint stays as it was
+                raise FloatingPointError(f"SFT loss is {loss.item()} at step {step + 1}: training stopped, "
+                                         f"{checkpoint} (if any) holds the last good state")
             policy.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)

@@ -216,3 +216,46 @@ def test_a_policy_with_action_history_trains_and_runs_under_evaluate(recording, 
         train_sft(_config(recording, tmp_path / "rgb", backbone="rgb", action_history=10), progress=False)
     with pytest.raises(ValueError, match=r"other settings \(\['action_history'\]\)"):
         train_sft(_config(recording, tmp_path / "run", steps=6), progress=False)
+
+
+def _copy_with(recording, out: Path, change) -> Path:
+    """A copy of the recording whose first shard's arrays went through ``change`` (a dict -> dict)."""
+    import shutil
+
+    shutil.copytree(recording, out)
+    shard = sorted(out.glob("shard_*.npz"))[0]
+    with np.load(shard, allow_pickle=False) as data:
+        arrays = change({key: data[key] for key in data.files})
+    with open(shard, "wb") as handle:
+        np.savez(handle, **arrays)
+    return shard
+
+
+def test_a_shard_holding_nan_or_garbage_is_refused_by_name(recording, tmp_path):
+    def poison(arrays):
+        arrays["robot_obs"] = arrays["robot_obs"].copy()
+        arrays["robot_obs"][3, 0] = np.nan
+        return arrays
+
+    shard = _copy_with(recording, tmp_path / "nan", poison)
+    with pytest.raises(ValueError, match=f"{shard}: robot_obs holds non-finite values .* in 1 frames"):
+        train_sft(_config(tmp_path / "nan", tmp_path / "run"), progress=False)
+    assert not (tmp_path / "run" / "policy.pt").exists()
+    shard.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(ValueError, match=f"{shard} is not a readable recording shard"):
+        recordings.load_shard(shard)
+
+
+def test_sft_refuses_a_negative_time_limit(recording, tmp_path):
+    with pytest.raises(ValueError, match="minutes must be > 0 .*got -1"):
+        train_sft(_config(recording, tmp_path / "run", minutes=-1), progress=False)
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_last_checkpoint(recording, tmp_path):
+    out = tmp_path / "run"
+    train_sft(_config(recording, out, steps=20, save_every=20), progress=False)
+    kept = (out / "checkpoint.pt").read_bytes()
+    (out / "policy.pt").unlink()
+    with pytest.raises(FloatingPointError, match="SFT loss is (nan|inf) at step"):  # Adam steps of 1e30 blow it up
+        train_sft(_config(recording, out, steps=60, save_every=20, lr=1e30), progress=False)
+    assert (out / "checkpoint.pt").read_bytes() == kept and not (out / "policy.pt").exists()
