@@ -41,12 +41,20 @@ def check_config(path: Path, env_id: str, algo: str) -> dict:
 
     if not path.is_file():
         raise ValueError(f"config file {path} does not exist")
-    config = yaml.safe_load(path.read_text()) or {}
+    try:
+        config = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path} is not valid YAML ({error})") from error
+    if not isinstance(config, dict) or not all(isinstance(entry, dict) for entry in config.values()):
+        raise ValueError(f"{path} must map env ids to dicts of settings (rl-zoo3's format)")
     if env_id not in config:
         raise ValueError(f"{path} has no entry for {env_id}; it has {sorted(config)}")
     unknown = sorted(set(config[env_id]) - accepted_keys(algo))
     if unknown:
         raise ValueError(f"{path}: unknown keys for {algo} under {env_id}: {unknown}")
+    budget = config[env_id].get("n_timesteps", 1)
+    if isinstance(budget, bool) or not isinstance(budget, (int, float)) or budget < 1:
+        raise ValueError(f"{path}: n_timesteps under {env_id} must be a positive number of steps, got {budget!r}")
     return config[env_id]
 
 
@@ -196,6 +204,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    for flag, value, low in (("--n-timesteps", args.n_timesteps, 0), ("--eval-episodes", args.eval_episodes, 1),
+                             ("--seed", args.seed, 0), ("--threads", args.threads, 1)):
+        if value is not None and value < low:
+            parser.error(f"{flag} must be >= {low}, got {value}")
+    for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq)):
+        if value is not None and value != -1 and value < 1:
+            parser.error(f"{flag} must be -1 (off) or >= 1, got {value}")
     if args.algo == "sft":
         if not args.demos or args.out is None:
             parser.error("--algo sft needs --demos and --out")

@@ -125,3 +125,35 @@ def test_train_py_evaluates_on_the_training_envs_observations(train_module, tmp_
     (run,) = evaluation_runs(tmp_path / "logs", "flower_rl", "BlockSlide-v0")
     steps, rewards, _ = summed_rewards(run)
     assert list(steps) == [6, 12] and rewards.shape == (2,) and set(rewards) <= {0.0, 1.0}
+
+
+def _yaml_with(tmp_path, name: str, text: str):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["-n", "-5"], "--n-timesteps must be >= 0, got -5"),
+    (["--eval-episodes", "0"], "--eval-episodes must be >= 1, got 0"),
+    (["--eval-freq", "0"], "--eval-freq must be -1 (off) or >= 1, got 0"),
+    (["--save-freq", "-3"], "--save-freq must be -1 (off) or >= 1, got -3"),
+    (["--threads", "0"], "--threads must be >= 1, got 0"),
+    (["--seed", "-1"], "--seed must be >= 0, got -1"),
+])
+def test_out_of_range_flags_are_refused(train_module, capsys, argv, message):
+    with pytest.raises(SystemExit):
+        train_module.parse_args(["--algo", "tempo", *argv])
+    assert message in capsys.readouterr().err
+
+
+def test_malformed_configs_are_refused_by_name(train_module, tmp_path, capsys):
+    cases = [("syntax.yml", "CalvinReplica-D-v0: {n_timesteps: [1,\n", "is not valid YAML"),
+             ("list.yml", "- CalvinReplica-D-v0\n", "must map env ids to dicts"),
+             ("scalar.yml", "CalvinReplica-D-v0: 3\n", "must map env ids to dicts"),
+             ("budget.yml", "CalvinReplica-D-v0: {n_timesteps: 0}\n", "n_timesteps under CalvinReplica-D-v0 must be")]
+    for name, text, message in cases:
+        with pytest.raises(SystemExit):
+            train_module.parse_args(["--algo", "tempo", "--conf-file", _yaml_with(tmp_path, name, text)])
+        err = capsys.readouterr().err
+        assert message in err and name in err, (name, err)
