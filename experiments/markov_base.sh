@@ -63,13 +63,17 @@ dagger() {  # one DAgger round from the base: the policy drives half the segment
     --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_dagger_D_1000.json
 }
 
-longer() {  # the base's recipe for 40k steps instead of 12.5k (its loss still fell at 12.5k). The measured run
-  # continued the base's checkpoint (cp -r; SFT resumes bit-identically, and the learning rate is constant).
-  [ -e $RUNS/sft/markov_abc_40k/policy.pt ] || { [ -e $RUNS/sft/markov_abc_40k ] || { mkdir -p $RUNS/sft/markov_abc_40k \
-    && cp -r $RUNS/sft/markov_abc/checkpoint.pt $RUNS/sft/markov_abc/tb $RUNS/sft/markov_abc_40k/ 2>/dev/null; } ; \
-    $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 --out $RUNS/sft/markov_abc_40k \
-      "${SFT[@]}" --steps 40000; }
-  done_or $R/eval_sft_markov_abc_40k_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_40k/policy.pt \
+longer() {  # the base's recipe for 40k steps instead of 12.5k (its loss still fell at 12.5k)
+  local run=$RUNS/sft/markov_abc_40k
+  if [ ! -e $run/policy.pt ]; then
+    # start from the base's checkpoint where there is one: SFT resumes bit-identically and the learning rate is
+    # constant, so this is the 40k-step run of the same command (the measured run was made so)
+    if [ ! -e $run/checkpoint.pt ] && [ -e $RUNS/sft/markov_abc/checkpoint.pt ]; then
+      mkdir -p $run && cp -r $RUNS/sft/markov_abc/checkpoint.pt $RUNS/sft/markov_abc/tb $run/
+    fi
+    $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 --out $run "${SFT[@]}" --steps 40000
+  fi
+  done_or $R/eval_sft_markov_abc_40k_D_1000.json || $PY evaluate.py --model $run/policy.pt \
     --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_40k_D_1000.json
 }
 

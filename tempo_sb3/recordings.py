@@ -44,9 +44,10 @@ def load_shard(path) -> dict:
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:  # truncated, foreign or pickled content
         raise ValueError(f"{path} is not a readable recording shard ({error})") from error
     for key, values in out.items():  # a NaN frame would train a NaN policy without a word
-        if values.dtype.kind == "f" and not np.isfinite(values).all():
-            raise ValueError(f"{path}: {key} holds non-finite values (NaN or inf) in "
-                             f"{int((~np.isfinite(values)).any(axis=tuple(range(1, values.ndim))).sum())} frames")
+        bad = ~np.isfinite(values) if values.dtype.kind == "f" else None
+        if bad is not None and bad.any():
+            frames = int(bad.any(axis=tuple(range(1, values.ndim))).sum())
+            raise ValueError(f"{path}: {key} holds non-finite values (NaN or inf) in {frames} frames")
     for key, kind in (("scene", str), ("episode", int), ("start_stream", int), ("start_index", int),
                       ("end_reason", str)):
         out[key] = kind(out[key])

@@ -32,7 +32,7 @@ from envs.experts.cabinet import (BLOCK_GAP, DOOR_CLEARANCE, DOOR_EXTRA, DOOR_HA
                                   SLIDER_TILT, SLOT_Y, STAGE_Y, STAGE_Z, TRAVEL_Y, VIA_TILT, VIA_Y, VIA_Z, WALL, WALL_OFFSET,
                                   approach_axis, grasp_azimuth, hand_out_y, long_axis_slope, tilted_euler)
 from envs.experts.markov.articulated import FINGERS_OPEN, let_go, move_slider_left, move_slider_right
-from envs.experts.markov.moves import approach, engaged, get_clear, on_segment, push_along
+from envs.experts.markov.moves import approach, engaged, euler_rotation, get_clear, on_segment, push_along
 from envs.experts.markov.view import CLOSE, OPEN, View, move_toward, stay
 from envs.experts.motion import down_euler
 from envs.robot import BASE_POSITION
@@ -46,20 +46,12 @@ HIGH_REACH = 0.73  # m from the robot base's axis the TCP reaches, pointing down
 
 
 # --- what the view says ---------------------------------------------------------------------------------------
-def rotation(euler) -> np.ndarray:
-    """PyBullet's Euler convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    (cr, cp, cy), (sr, sp, sy) = np.cos(euler), np.sin(euler)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
 def lowest_z(view: View, color: str) -> float:
     """World z of the block's lowest corner (a held block may be tilted)."""
     pos, euler = view.block(color)
     half = view.block_size(color) / 2
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
-    return float(pos[2] + np.min(corners @ rotation(euler)[2]))
+    return float(pos[2] + np.min(corners @ euler_rotation(euler)[2]))
 
 
 def footprint_half(view: View, color: str) -> np.ndarray:
@@ -230,8 +222,8 @@ def place_tilt(view: View, color: str) -> float:
     """The one of PLACE_TILTS that holds the block nearest flat (cabinet.place_tilt); a cube: the most tilt."""
     if np.ptp(view.block_size(color)) < 1e-6:
         return SLIDER_TILT
-    relative = rotation(view.euler).T @ rotation(view.block(color)[1])  # the block in the hand's frame
-    return min(PLACE_TILTS, key=lambda t: long_axis_slope(rotation(tilted_euler(FRONT_AZIMUTH, t)) @ relative))
+    relative = euler_rotation(view.euler).T @ euler_rotation(view.block(color)[1])  # the block in the hand's frame
+    return min(PLACE_TILTS, key=lambda t: long_axis_slope(euler_rotation(tilted_euler(FRONT_AZIMUTH, t)) @ relative))
 
 
 def place_in_slider(view: View) -> np.ndarray:

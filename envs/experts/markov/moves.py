@@ -89,9 +89,9 @@ def push_along(view: View, contact, direction, euler, gripper: float, *, lead: f
     return move_toward(view, goal, euler, gripper, speed, gain=1.0)
 
 
-def hand_rotation(euler) -> np.ndarray:
-    """PyBullet's Euler convention, R = Rz(yaw) Ry(pitch) Rx(roll) (a copy of cabinet.rotation): the TCP frame's
-    x is the fingers' depth, y the closing direction, z the fingers' direction."""
+def euler_rotation(euler) -> np.ndarray:
+    """PyBullet's Euler convention, R = Rz(yaw) Ry(pitch) Rx(roll). For the TCP: x is the fingers' depth, y the
+    closing direction, z the fingers' direction."""
     (cr, cp, cy), (sr, sp, sy) = np.cos(euler), np.sin(euler)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
@@ -103,7 +103,7 @@ def block_in_fingers(view: View) -> bool:
     fingers just opened round it): closing them would take it along."""
     if view.width < 0.015:
         return False
-    rot = hand_rotation(view.euler)
+    rot = euler_rotation(view.euler)
     for pos, _ in view.blocks.values():
         local = rot.T @ (np.asarray(pos, float) - view.tcp)
         if abs(local[0]) < 0.045 and abs(local[1]) < view.width / 2 and -0.03 < local[2] < 0.05:
