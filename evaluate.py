@@ -5,6 +5,7 @@
     python evaluate.py --policy expert --scene D --n-chains 1000 --workers 2 --json expert.json
 
     python evaluate.py --model checkpoints/sft_state_abc_dagger/policy.pt --scene D --n-chains 1000 --workers 2
+    python evaluate.py --model runs/sft/candidate/policy.pt --validation-seed 0 --n-chains 200 --workers 2
 
     python evaluate.py --env BlockSlide-v0 --model runs/sft_state_blockslide/policy.pt --trials 100
 
@@ -17,6 +18,9 @@ chain; chunk env with 10-step chunks and cameras by default) and ``expert`` (the
 ``envs.experts.ScriptedExpert`` on the 7-D env with state observations; a subtask it has no skill for is scored as
 a failed subtask and listed after the table). ``--workers N`` splits the chains over N processes, each with its own
 env; the table is the same for any N.
+
+``--validation-seed S`` runs the same protocol on 1000 chains of the training generator instead (none of them
+CALVIN's): choose between checkpoints and recipes on those, and report CALVIN's chains once.
 """
 
 from __future__ import annotations
@@ -74,10 +78,10 @@ class ExpertPolicy:
 
 def make_env(scene: str, obs_mode: str, action_chunk: int | None, resolutions: dict | None = None,
              instructions: str = "eval", action_history: int = 0, action_reference: str = "target",
-             layout_obs: bool = False) -> gym.Env:
+             layout_obs: bool = False, validation_seed: int | None = None) -> gym.Env:
     return gym.make(f"CalvinReplica-{scene}-v0", obs_mode=obs_mode, action_chunk=action_chunk, chains="eval",
                     instructions=instructions, action_history=action_history, action_reference=action_reference,
-                    layout_obs=layout_obs, **(resolutions or {}))
+                    layout_obs=layout_obs, validation_seed=validation_seed, **(resolutions or {}))
 
 
 def make_policy(name: str, seed: int, env: gym.Env, model=None, deterministic: bool = True,
@@ -116,6 +120,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--trials", type=int, default=100, help="--env: episodes, seeds --first-seed, ...")
     parser.add_argument("--first-seed", type=int, default=0, help="--env: the first trial's reset seed")
     parser.add_argument("--n-chains", type=int, default=1000, help="evaluation chains, from the first (max 1000)")
+    parser.add_argument("--validation-seed", type=int, default=None,
+                        help="validation chains instead of CALVIN's: 1000 chains of the training generator under this "
+                             "seed, none of them CALVIN's (choose checkpoints and recipes on these; report CALVIN's)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness (reseeded per chain)")
     parser.add_argument("--instructions", choices=("eval", "train"), default="eval",
                         help="eval: CALVIN's held-out instructions (its protocol); train: each subtask's first training "
@@ -153,6 +160,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     if not 1 <= args.n_chains <= 1000:
         parser.error(f"--n-chains must be in [1, 1000], got {args.n_chains}")
     require(parser, positive_int, args, "--trials", "--workers")
+    if args.validation_seed is not None and args.validation_seed < 0:
+        parser.error(f"--validation-seed must be a non-negative int, got {args.validation_seed}")
+    if args.env is not None and args.validation_seed is not None:
+        parser.error("--validation-seed is for CALVIN's chains; the real-robot replicas use --first-seed")
     if args.env is not None and args.instructions != "eval":
         parser.error("--instructions is for CALVIN's chains; the real-robot replicas have one instruction each")
     if args.env is not None and args.policy == "expert":
@@ -213,7 +224,7 @@ def main(argv=None) -> int:
     results = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
                           args.instructions, getattr(args, "action_history", 0), args.action_reference,
-                          getattr(args, "layout_obs", False)),
+                          getattr(args, "layout_obs", False), args.validation_seed),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
                           model=args.loaded_model, expert_reference=args.expert_reference, expert=args.expert),
@@ -223,6 +234,8 @@ def main(argv=None) -> int:
     summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
                    obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions,
                    action_reference=args.action_reference,
+                   chains="calvin" if args.validation_seed is None else "validation",
+                   **({"validation_seed": args.validation_seed} if args.validation_seed is not None else {}),
                    **({"expert": args.expert} if args.policy == "expert" else {}),
                    **({"expert_reference": args.expert_reference} if args.expert_reference else {}))
     console = Console()
@@ -230,6 +243,9 @@ def main(argv=None) -> int:
     if args.instructions == "train":
         console.print("[yellow]instructions: training paraphrases, not CALVIN's held-out ones (a diagnostic, not the "
                       "protocol)")
+    if args.validation_seed is not None:
+        console.print(f"[yellow]chains: validation chains of the training generator (seed {args.validation_seed}), "
+                      "not CALVIN's 1000")
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
         console.print(f"wrote {args.json}")

@@ -90,6 +90,11 @@ def paired_difference(path_a, path_b) -> dict:
     """Avg. Len. of A minus B over the chains both ran, with the paired and the unpaired standard error."""
     summaries = [load_summary(path) for path in (path_a, path_b)]
     scores_a, scores_b = (chain_scores(p, s) for p, s in zip((path_a, path_b), summaries))
+    chain_sets = [(s.get("chains", "calvin"), s.get("validation_seed")) for s in summaries]
+    if chain_sets[0] != chain_sets[1]:
+        name = {("calvin", None): "CALVIN's chains"}
+        a_set, b_set = (name.get(c, f"validation chains, seed {c[1]}") for c in chain_sets)
+        raise ValueError(f"{path_a} ran {a_set} and {path_b} {b_set}: a paired comparison needs the same chains")
     if scores_a.keys() != scores_b.keys():
         raise ValueError(f"{path_a} and {path_b} ran different chains ({len(scores_a)} and {len(scores_b)}, "
                          f"{len(scores_a.keys() & scores_b.keys())} in common): a paired comparison needs the same")

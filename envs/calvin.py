@@ -5,7 +5,9 @@
   steps; reward 0 otherwise.
 - ``reset()`` without a seed continues the chain from the current physical state after a success (CALVIN's
   protocol: no reset between subtasks), and otherwise starts the next chain. ``reset(options={"chain": k})``
-  starts evaluation chain k of ``envs.make_chains(1000)``.
+  starts evaluation chain k of ``envs.make_chains(1000)``. ``validation_seed=S`` swaps those 1000 chains for 1000
+  chains of the training generator under seed S (``envs.make_chains(1000, seed=S)``, never one of CALVIN's): the same
+  protocol on chains to choose checkpoints and recipes by, so that CALVIN's chains are only reported.
 - ``action_chunk=K`` gives the chunk-level env (``envs.chunk.ActionChunkEnv``): one step runs K control steps
   open-loop and renders once.
 """
@@ -60,6 +62,7 @@ class CalvinReplicaEnv(ReplicaEnv):
         instructions: str = "eval",
         action_reference: str = "target",
         layout_obs: bool = False,
+        validation_seed: int | None = None,
     ):
         self.cfg = scene_config(scene)
         self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
@@ -74,6 +77,10 @@ class CalvinReplicaEnv(ReplicaEnv):
         if not isinstance(layout_obs, (bool, np.bool_)):
             raise ValueError(f"layout_obs={layout_obs!r}: expected True or False")
         self.layout_obs = bool(layout_obs)
+        if validation_seed is not None and (isinstance(validation_seed, bool) or
+                                            not isinstance(validation_seed, (int, np.integer)) or validation_seed < 0):
+            raise ValueError(f"validation_seed={validation_seed!r}: expected None or a non-negative int")
+        self.validation_seed = None if validation_seed is None else int(validation_seed)
         static_resolution = check_resolution("static_resolution", static_resolution)
         gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
 
@@ -122,7 +129,7 @@ class CalvinReplicaEnv(ReplicaEnv):
     @property
     def eval_chains(self):
         if self._eval_chains is None:
-            self._eval_chains = make_chains(N_EVAL_CHAINS)
+            self._eval_chains = make_chains(N_EVAL_CHAINS, seed=self.validation_seed)
         return self._eval_chains
 
     def _next_train_chain(self):

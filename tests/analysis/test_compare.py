@@ -98,3 +98,19 @@ def test_a_pair_needs_per_chain_scores_and_the_same_chains(tmp_path, capsys):
     assert "| a.json | a.json | 3 | 1.000 | 1.000 | +0.000 | 0.000 |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main([])
+
+
+def test_validation_chains_are_never_paired_with_calvins(tmp_path):
+    a = evaluation_file(tmp_path, "a", [0, 1, 2])
+    validation = json.loads(a.read_text())
+    validation.update(chains="validation", validation_seed=0)  # the same chain ids, other chains
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps(validation))
+    with pytest.raises(ValueError, match="ran CALVIN's chains and .* validation chains, seed 0"):
+        paired_difference(a, b)
+    validation["validation_seed"] = 1
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps(validation))
+    with pytest.raises(ValueError, match="seed 1 .*seed 0|seed 0 .*seed 1"):
+        paired_difference(c, b)
+    assert paired_difference(b, b)["difference"] == 0.0

@@ -150,6 +150,17 @@ def test_training_chains_are_not_evaluation_chains():
     env.close()
 
 
+def test_validation_chains_are_the_training_generators_under_their_seed():
+    env = make(obs_mode="state", validation_seed=5)
+    validation = envs.make_chains(1000, seed=5)
+    _, info = env.reset(options={"chain": 7})
+    assert env.unwrapped.chain == validation[7] and info["task"] == validation[7].tasks[0]
+    assert info["chain_split"] == "eval"  # CALVIN's protocol and held-out words, on other chains
+    calvin = {(tuple(c.initial_state.items()), c.tasks) for c in envs.make_chains(1000)}
+    assert not calvin & {(tuple(c.initial_state.items()), c.tasks) for c in validation}
+    env.close()
+
+
 @pytest.mark.parametrize("scene", envs.SCENE_NAMES)
 def test_random_chunks_stay_physical(scene):
     """No NaN, nothing through the floor or launched away, doors and switch inside their joint ranges.
@@ -231,6 +242,8 @@ def test_bad_chunk_action_raises():
         (dict(static_resolution=64.5), "static_resolution=64.5"),
         (dict(action_chunk=0), "action_chunk=0"),
         (dict(chains="test"), "chains='test'"),
+        (dict(validation_seed=-1), "validation_seed=-1"),
+        (dict(validation_seed="0"), "validation_seed='0'"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, match):

@@ -273,6 +273,19 @@ def test_evaluate_workers_give_the_same_table(evaluate_module, tmp_path):
     assert set(tables[1]) >= {"avg_len", "sr", "per_task"} and len(tables[1]["sr"]) == 5
 
 
+def test_evaluate_on_validation_chains_runs_the_training_generators_chains(evaluate_module, tmp_path):
+    path = tmp_path / "val.json"
+    argv = ["--policy", "random", "--n-chains", "2", "--obs-mode", "state", "--validation-seed", "3", "--json",
+            str(path), "--no-progress"]
+    assert evaluate_module.main(argv) == 0
+    table = json.loads(path.read_text())
+    assert (table["chains"], table["validation_seed"]) == ("validation", 3)
+    import envs
+
+    # a random policy fails every first subtask: what was attempted is the validation chains' first tasks
+    assert set(table["per_task"]) == {c.tasks[0] for c in envs.make_chains(1000, seed=3)[:2]}
+
+
 def test_expert_task_without_skill_is_a_failed_subtask(evaluate_module, monkeypatch):
     from envs.evaluation import run_chain, summarize
 
@@ -303,7 +316,9 @@ def test_evaluate_arguments(evaluate_module, capsys):
                           (["--workers", "0"], "--workers must be a positive int"),
                           (["--policy", "random", "--expert", "markov"], "is for --policy expert"),
                           (["--policy", "expert", "--expert", "markov", "--expert-reference", "tcp"],
-                           "the Markov expert computes from the observation")):
+                           "the Markov expert computes from the observation"),
+                          (["--validation-seed", "-1"], "--validation-seed must be a non-negative int, got -1"),
+                          (["--env", "BlockSlide-v0", "--validation-seed", "0"], "use --first-seed")):
         with pytest.raises(SystemExit):
             evaluate_module.parse_args(argv)
         assert message in capsys.readouterr().err
