@@ -7,6 +7,9 @@
 #   bash experiments/markov_base.sh dagger     # one DAgger round from that base, SFT, evaluation
 #   bash experiments/markov_base.sh longer     # the base's SFT for 40k steps, evaluation
 #   bash experiments/markov_base.sh seed1      # the base's SFT again with seed 1, evaluation
+#   bash experiments/markov_base.sh dagger40k  # a DAgger round driven by the 40k-step base; from its checkpoint to
+#                                              # 70k steps with and without the round's frames, on validation chains
+#   bash experiments/markov_base.sh report70k  # the one of those two the validation chains chose, on CALVIN's chains
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -82,6 +85,39 @@ seed1() {  # the base's recipe with SFT seed 1 on the same recordings
     --out $RUNS/sft/markov_abc_s1 --seed 1 "${SFT[@]}"
   done_or $R/eval_sft_markov_abc_seed1_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_abc_s1/policy.pt \
     --scene D --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_abc_seed1_D_1000.json
+}
+
+resume_from() {  # resume_from RUN FROM: RUN starts from FROM's checkpoint (SFT resumes bit-identically)
+  if [ ! -e $1/policy.pt ] && [ ! -e $1/checkpoint.pt ]; then mkdir -p $1 && cp -r $2/checkpoint.pt $2/tb $1/; fi
+}
+
+validate() {  # validate RUN NAME: 200 validation chains of D (the training generator, seed 0), never CALVIN's
+  done_or $R/val_$2_D_200.json || $PY evaluate.py --model $1/policy.pt --scene D --validation-seed 0 \
+    --n-chains 200 --workers 2 --no-progress --json $R/val_$2_D_200.json
+}
+
+dagger40k() {  # the 40k-step base drives half the segments whole, the expert labels every frame it visits
+  local base=$RUNS/sft/markov_abc_40k
+  $PY record.py --scenes A B C --episodes 60 --seed 21 --out $DATA/markov_abc_dagger40k --dagger \
+    --perturb-policy $base/policy.pt --perturb-probability 0.5 $REC &
+  $PY record.py --scenes A B C --episodes 60 --seed 22 --out $DATA/markov_abc_dagger40k_s1 --dagger \
+    --perturb-policy $base/policy.pt --perturb-probability 0.5 $REC; wait
+  local run=$RUNS/sft/markov_abc_dagger40k_70k
+  resume_from $run $base
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 \
+    $DATA/markov_abc_dagger40k $DATA/markov_abc_dagger40k_s1 --out $run "${SFT[@]}" --steps 70000
+  run=$RUNS/sft/markov_abc_70k  # the control: the same 30k steps on the base's own recordings
+  resume_from $run $base
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 --out $run \
+    "${SFT[@]}" --steps 70000
+  validate $base sft_markov_abc_40k
+  validate $RUNS/sft/markov_abc_dagger40k_70k sft_markov_abc_dagger40k_70k
+  validate $RUNS/sft/markov_abc_70k sft_markov_abc_70k
+}
+
+report70k() {  # report70k NAME: the run the validation chains chose, once on CALVIN's 1000 chains
+  done_or $R/eval_$1_D_1000.json || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D \
+    --n-chains 1000 --workers 2 --no-progress --json $R/eval_$1_D_1000.json
 }
 
 "$@"
