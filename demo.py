@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import sys
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from envs.checks import positive_int, require
 from evaluate import make_env, make_policy
 from tempo_sb3 import TEMPO
 from envs.evaluation import comparison_table, run_chains_parallel, summarize
+from envs.files import atomic_write_json
 from train import ZOO_KEYS, check_config
 
 ROOT = Path(__file__).resolve().parent
@@ -106,8 +106,8 @@ def main(argv=None) -> int:
     console.rule("3/3  TEMPO policy")
     summaries[f"TEMPO ({args.timesteps} chunks)"] = evaluate_model(tempo_path, args.n_chains, args.workers, args.seed)
     console.print(comparison_table(summaries, title=f"Scene D, first {args.n_chains} evaluation chains"))
-    (args.out / "demo.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                                    "results": summaries}, indent=2))
+    atomic_write_json(args.out / "demo.json", {"args": {k: str(v) for k, v in vars(args).items()},
+                                               "results": summaries})
     console.print(f"wrote {args.out / 'demo.json'}")
     return 0
 

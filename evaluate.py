@@ -36,8 +36,9 @@ from rich.console import Console
 
 import envs
 from envs.checks import positive_int, require
-from envs.experts.motion import REFERENCES
 from envs.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
+from envs.experts.motion import REFERENCES
+from envs.files import atomic_write_json
 
 POLICIES = ("random", "expert", "model")
 # the expert reads privileged state, never the cameras
@@ -211,7 +212,7 @@ def evaluate_trials(args, chunk: int | None) -> int:
     console.width = max(console.width, 120)  # the policy's path stays whole (a pipe reports 80 columns)
     console.print(trials_table({label: summary}, f"{args.env}, trials with seeds {seeds.start}..{seeds.stop - 1}"))
     if args.json is not None:
-        args.json.write_text(json.dumps(summary, indent=2))
+        atomic_write_json(args.json, summary)
         console.print(f"wrote {args.json}")
     return 0
 
@@ -247,7 +248,7 @@ def main(argv=None) -> int:
         console.print(f"[yellow]chains: validation chains of the training generator (seed {args.validation_seed}), "
                       "not CALVIN's 1000")
     if args.json is not None:
-        args.json.write_text(json.dumps(summary, indent=2))
+        atomic_write_json(args.json, summary)
         console.print(f"wrote {args.json}")
     return 0
 

@@ -29,6 +29,7 @@ from rich.console import Console
 from rich.table import Table
 
 from envs.evaluation import CHAIN_LENGTH
+from envs.files import atomic_write_json
 
 
 def load_summary(path) -> dict:
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
         tables = ([markdown_table(rows)] if rows else []) + ([pair_markdown_table(pairs)] if pairs else [])
         print("\n\n".join(tables))
     if args.json is not None:
-        args.json.write_text(json.dumps(rows if not pairs else {"groups": rows, "pairs": pairs}, indent=2))
+        atomic_write_json(args.json, rows if not pairs else {"groups": rows, "pairs": pairs})
     return 0
 
 

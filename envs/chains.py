@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from envs.files import atomic_write_text
 from envs.start_states import EVAL_ROBOT_OBS, fnv1_32, initial_scene_obs
 from envs.symbolic import CHAIN_TASK_NAMES, SYMBOLIC_KEYS, TRANSITIONS, apply_task
 
@@ -293,7 +294,7 @@ def _load_eval_table() -> tuple[tuple[int, tuple[int, ...]], ...]:
 
 def write_eval_table(path: Path = EVAL_TABLE) -> None:
     rows = [{"state": i, "tasks": [CHAIN_TASK_NAMES[t] for t in tasks]} for i, tasks in _generate_eval_pairs(1000)]
-    path.write_text("[\n" + ",\n".join(json.dumps(r) for r in rows) + "\n]\n")
+    atomic_write_text(path, "[\n" + ",\n".join(json.dumps(r) for r in rows) + "\n]\n")
 
 
 def _check_int(name: str, value, minimum: int) -> None:

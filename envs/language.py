@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
@@ -40,6 +39,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from envs.cache import cache_dir as envs_cache_dir
+from envs.files import atomic_write
 from envs.tasks import CALVIN_TASKS
 
 __all__ = [
@@ -173,19 +173,8 @@ class SentenceEncoder:
         folder = self.cache_dir
         try:
             folder.mkdir(parents=True, exist_ok=True)
-            # Temp file in the same folder + os.replace: atomic on POSIX, so a
-            # parallel reader sees either no file or a complete one.
-            fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=folder)
-            try:
-                with os.fdopen(fd, "wb") as fh:
-                    np.save(fh, vec, allow_pickle=False)
-                os.replace(tmp, self._disk_path(sentence))
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-                raise
+            # atomic: a parallel reader sees either no file or a complete one
+            atomic_write(self._disk_path(sentence), lambda f: np.save(f, vec, allow_pickle=False))
         except OSError:
             pass  # the disk cache is an optimisation; a read-only home is fine
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 from envs.cache import cache_dir
+from envs.files import atomic_write_text
 
 
 def _v(values) -> str:
@@ -59,7 +59,5 @@ def write_cached_urdf(text: str, name: str, folder: str) -> Path:
     """Write a URDF once per content (named by its hash) into the cache; safe when several processes race."""
     path = cache_dir(folder) / f"{name}_{hashlib.sha1(text.encode()).hexdigest()[:12]}.urdf"
     if not path.exists():
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return path

@@ -12,7 +12,6 @@ successes and mean steps per task; ``--json`` writes the rows.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from rich.table import Table
 import envs
 from envs.chains import make_chains
 from envs.experts.markov import SKILLS, MarkovExpert
+from envs.files import atomic_write_json
 from envs.robot import ACTION_REFERENCES
 
 
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     Console().print(table)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(dict(vars(args), json=str(args.json), rows=rows), indent=1))
+        atomic_write_json(args.json, dict(vars(args), json=str(args.json), rows=rows), indent=1)
     return 0
 
 

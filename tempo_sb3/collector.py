@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import io
+import os
 from pathlib import Path
 from typing import ClassVar
 
@@ -24,6 +26,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from tempo_sb3.buffers import add_transition, latent_buffer, layout_size, sample_batch
 from tempo_sb3.checks import positive_int
 from tempo_sb3.demo_replay import demo_buffers
+from tempo_sb3.model_files import atomic_write, save_checked
 from tempo_sb3.policies import VLAPolicy, load_model
 from tempo_sb3.recipe import Recipe, resolve_recipe
 from tempo_sb3.recordings import is_recording
@@ -262,10 +265,26 @@ class LatentCollector(OffPolicyAlgorithm):
             names += [name, f"{name}.critic_optimizer", f"{name}.actor_optimizer"]
         return names, []
 
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's save, written atomically with its sha256 beside it: a kill while saving leaves the last zip whole."""
+        if not isinstance(path, (str, os.PathLike)):
+            return super().save(path, exclude, include)
+        path = Path(path)
+        if path.suffix == "":  # SB3's own rule for a path without an extension
+            path = path.with_suffix(".zip")
+        buffer = io.BytesIO()
+        super().save(buffer, exclude, include)
+        save_checked(path, buffer.getvalue())
+
     def save_replay_buffer(self, path) -> None:
+        """Both buffers and the drift probe, written atomically (the pickle can be hundreds of MB)."""
         from stable_baselines3.common.save_util import save_to_pkl
 
-        save_to_pkl(path, {"buffers": self.buffers, "drift_probe": self.drift_probe}, self.verbose)
+        path = Path(path)
+        if path.suffix == "":
+            path = path.with_suffix(".pkl")
+        data = {"buffers": self.buffers, "drift_probe": self.drift_probe}
+        atomic_write(path, lambda f: save_to_pkl(f, data, self.verbose))
 
     def load_replay_buffer(self, path, truncate_last_traj: bool = True) -> None:
         from stable_baselines3.common.save_util import load_from_pkl

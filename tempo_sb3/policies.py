@@ -15,6 +15,7 @@ passing its three modules (classes, or instances) with the same interfaces: ``ba
 from __future__ import annotations
 
 import inspect
+import io
 from pathlib import Path
 from typing import Any
 
@@ -139,6 +140,25 @@ class VLAPolicy(BasePolicy):
     def obs_mode(self) -> str:
         return "rgb" if "rgb_static" in self.observation_space.spaces else "state"
 
+    def save(self, path) -> None:
+        """SB3's policy file (``state_dict`` and the constructor's ``data``), written atomically with its sha256
+        beside it (tempo_sb3/model_files.py)."""
+        from tempo_sb3.model_files import save_torch
+
+        save_torch({"state_dict": self.state_dict(), "data": self._get_constructor_parameters()}, path)
+
+    @classmethod
+    def load(cls, path, device="auto") -> "VLAPolicy":
+        """SB3's ``BasePolicy.load``, read without running code from the file (tempo_sb3/model_files.py)."""
+        from stable_baselines3.common.utils import get_device
+
+        from tempo_sb3.model_files import load_torch
+
+        saved = load_torch(path)
+        model = cls(**saved["data"])
+        model.load_state_dict(saved["state_dict"])
+        return model.to(get_device(device))
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(backbone=self.backbone_spec, backbone_kwargs=self.backbone_kwargs,
@@ -162,7 +182,9 @@ def load_model(path) -> VLAPolicy:
         raise ValueError(f"model file {path} does not exist")
     try:
         if path.suffix == ".zip":
-            data, params, _ = load_from_zip_file(path, device="cpu")
+            from tempo_sb3.model_files import read_checked
+
+            data, params, _ = load_from_zip_file(io.BytesIO(read_checked(path)), device="cpu")
             policy = VLAPolicy(data["observation_space"], data["action_space"], None, **data["policy_kwargs"])
             policy.load_state_dict(params["policy"])
             return policy

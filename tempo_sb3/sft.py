@@ -30,6 +30,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, configure
 from tempo_sb3.checks import positive_int
 from tempo_sb3.demo_dataset import (IMAGE_KEYS, TARGETS, DemoDataset, make_env, recording_env_id,
                                     recording_env_options)
+from tempo_sb3.model_files import atomic_write_json, load_torch, save_torch
 from tempo_sb3.progress import LoggedProgress
 
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
@@ -154,12 +155,11 @@ def _learning_rate(config: SFTConfig, step: int) -> float:
 
 def _save_checkpoint(path: Path, policy, ema, step: int, elapsed: float, rng: np.random.Generator,
                      generator: th.Generator) -> None:
-    tmp = path.with_suffix(".tmp")
-    th.save({"policy": policy.state_dict(), "optimizer": policy.optimizer.state_dict(),
-             "ema": None if ema is None else ema.state_dict(), "step": step, "elapsed": elapsed,
-             "numpy_rng": rng.bit_generator.state,
-             "torch_rng": generator.get_state(), "global_torch_rng": th.get_rng_state()}, tmp)
-    tmp.replace(path)  # atomic: an interrupted save never leaves a broken checkpoint
+    # atomic: an interrupted save never leaves a broken checkpoint
+    save_torch({"policy": policy.state_dict(), "optimizer": policy.optimizer.state_dict(),
+                "ema": None if ema is None else ema.state_dict(), "step": step, "elapsed": elapsed,
+                "numpy_rng": rng.bit_generator.state,
+                "torch_rng": generator.get_state(), "global_torch_rng": th.get_rng_state()}, path)
 
 
 def _progress_rows_up_to(path: Path, step: int) -> list[str]:
@@ -202,7 +202,6 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
                       if previous.get(k, defaults.get(k)) != asdict(config)[k]}
         if mismatched:
             raise ValueError(f"{out} holds a run with other settings ({sorted(mismatched)}); use a new --out")
-    config_path.write_text(json.dumps({**asdict(config), "demos": list(map(str, config.demos))}, indent=2))
     th.set_num_threads(config.threads)
     th.manual_seed(config.seed)
 
@@ -227,11 +226,13 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
         flat = dataset.actions[dataset.masks]  # the real steps of every chunk, (N, action_dim)
         policy.expert.set_action_normalization(flat.mean(0), flat.std(0))
     ema = copy.deepcopy(policy) if config.ema else None
+    # written once the inputs have been read: a run refused for its inputs leaves an earlier run's config alone
+    atomic_write_json(config_path, {**asdict(config), "demos": list(map(str, config.demos))})
 
     rng, generator, step, before = np.random.default_rng(config.seed), th.Generator().manual_seed(config.seed), 0, 0.0
     checkpoint = out / CHECKPOINT
     if checkpoint.exists():
-        state = th.load(checkpoint, weights_only=False)
+        state = load_torch(checkpoint)
         policy.load_state_dict(state["policy"])
         policy.optimizer.load_state_dict(state["optimizer"])
         if ema is not None and state["ema"] is not None:
@@ -290,5 +291,5 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     summary = dict(steps=step, final_loss=float(np.mean(losses[-100:])) if losses else None,
                    wall_minutes=(before + time.time() - start) / 60, frames=len(dataset), segments=dataset.n_segments,
                    env=env_id, policy=str(out / POLICY))
-    (out / "sft_summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(out / "sft_summary.json", summary)
     return summary

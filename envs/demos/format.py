@@ -23,12 +23,13 @@ learner reads them with its own reader of this format.
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from envs.files import atomic_write, atomic_write_text
 
 FORMAT = 1
 MANIFEST = "manifest.json"
@@ -110,19 +111,10 @@ def shard_name(index: int) -> str:
     return f"shard_{index:06d}.npz"
 
 
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def write_shard(path: Path, episode: Episode) -> int:
     """Write ``episode`` compressed, atomically; returns the size in bytes."""
     arrays = episode.arrays()
-    _write_atomic(Path(path), lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
     return Path(path).stat().st_size
 
 
@@ -145,7 +137,7 @@ def write_manifest(out: Path, manifest: dict) -> None:
                               bytes=sum(e["bytes"] for e in manifest["shards"]), segments=len(segments),
                               successful_segments=sum(s["success"] for s in segments))
     text = json.dumps(manifest, indent=1)
-    _write_atomic(out / MANIFEST, lambda f: f.write(text.encode()))
+    atomic_write_text(out / MANIFEST, text)
 
 
 # --- a recording's folder ------------------------------------------------------------------------------------------

@@ -61,6 +61,15 @@ class PointBackbone(nn.Module):
         return self.net(obs["point"].float()).view(-1, self.n_tokens, self.token_dim)
 
 
+# a saved policy names its backbone's class; loading runs no code from the file, so a class of one's own is trusted
+# explicitly, as torch asks (tempo_sb3/model_files.py)
+th.serialization.add_safe_globals([PointBackbone])
+
+
+class UntrustedBackbone(PointBackbone):
+    pass
+
+
 POLICY = dict(backbone=PointBackbone, latent_dim=4, expert_kwargs=dict(width=16))
 FAST = dict(learning_starts=16, batch_size=8, buffer_size=500, actor_warmup_steps=0, seed=0, policy_kwargs=POLICY)
 
@@ -104,3 +113,11 @@ def test_task_set_is_checked_against_the_tasks_the_env_declares(pretrained):
     with pytest.raises(ValueError, match="the env declares no tasks"):
         FlowerRL("VLAPolicy", UndeclaredPointReach(), pretrained=pretrained, task_set="reach")
     FlowerRL("VLAPolicy", UndeclaredPointReach(), pretrained=pretrained)  # without a task_set it needs none
+
+
+def test_a_policy_with_a_class_nobody_trusted_is_refused_by_name(tmp_path):
+    env = PointReach()
+    VLAPolicy(env.observation_space, env.action_space, None, **{**POLICY, "backbone": UntrustedBackbone}).save(
+        tmp_path / "untrusted.pt")
+    with pytest.raises(ValueError, match=r"UntrustedBackbone.*add_safe_globals\(\[UntrustedBackbone\]\)"):
+        load_model(tmp_path / "untrusted.pt")
