@@ -217,12 +217,9 @@ def evaluate_trials(args, chunk: int | None) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    chunk = None if args.action_chunk == 1 else args.action_chunk
-    if args.env is not None:
-        return evaluate_trials(args, chunk)
-    results = run_chains_parallel(
+def _run(args, chunk: int | None) -> list:
+    """CALVIN's chains (or the validation chains) over ``--workers`` processes."""
+    return run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
                           args.instructions, getattr(args, "action_history", 0), args.action_reference,
                           getattr(args, "layout_obs", False), args.validation_seed),
@@ -231,6 +228,18 @@ def main(argv=None) -> int:
                           model=args.loaded_model, expert_reference=args.expert_reference, expert=args.expert),
         range(args.n_chains), workers=args.workers, progress=not args.no_progress,
     )
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    chunk = None if args.action_chunk == 1 else args.action_chunk
+    if args.env is not None:
+        return evaluate_trials(args, chunk)
+    try:
+        results = _run(args, chunk)
+    except RuntimeError as error:  # a worker process died: one line, nothing written
+        Console(stderr=True).print(f"[red]error:[/red] {error}")
+        return 1
     summary = summarize(results)
     summary.update(policy=args.policy if args.model is None else str(args.model), scene=args.scene, seed=args.seed,
                    obs_mode=args.obs_mode, action_chunk=args.action_chunk, instructions=args.instructions,

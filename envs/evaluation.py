@@ -14,6 +14,8 @@ process). ``run_chains_parallel`` splits the chains over worker processes and me
 from __future__ import annotations
 
 import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -126,7 +128,8 @@ def run_chains_parallel(make_env: Callable, make_policy: Callable, chain_ids: Se
     Chains are handed out one at a time and the results come back in the order of ``chain_ids``. The table equals
     the one-process table when a chain's result depends only on the chain: the env resets its physics at each chain,
     and a seeded policy must reseed per chain (``begin_chain``), as ``RandomPolicy(per_chain=True)`` does.
-    ``workers=1`` runs in this process.
+    ``workers=1`` runs in this process. A worker that dies (killed, out of memory) ends the run with one
+    ``RuntimeError`` instead of a wait on its chain that never ends.
     """
     positive_int("workers", workers)
     chain_ids = [int(k) for k in chain_ids]
@@ -138,13 +141,23 @@ def run_chains_parallel(make_env: Callable, make_policy: Callable, chain_ids: Se
             env.close()
     done: dict[int, ChainResult] = {}
     context = multiprocessing.get_context(start_method)
-    with _progress(disable=not progress) as bar, context.Pool(
-        min(int(workers), len(chain_ids)), initializer=_init_worker, initargs=(make_env, make_policy)
+    with _progress(disable=not progress) as bar, ProcessPoolExecutor(
+        min(int(workers), len(chain_ids)), mp_context=context, initializer=_init_worker, initargs=(make_env, make_policy)
     ) as pool:
         job = bar.add_task("chains", total=len(chain_ids), avg=0.0)
-        for position, result in pool.imap_unordered(_run_indexed, list(enumerate(chain_ids))):
-            done[position] = result
-            bar.update(job, advance=1, avg=float(np.mean([r.successes for r in done.values()])))
+        pending = [pool.submit(_run_indexed, item) for item in enumerate(chain_ids)]
+        try:
+            for future in as_completed(pending):
+                position, result = future.result()
+                done[position] = result
+                bar.update(job, advance=1, avg=float(np.mean([r.successes for r in done.values()])))
+        except BrokenProcessPool as error:  # a worker was killed or crashed: stop, never wait on it forever
+            raise RuntimeError(f"an evaluation worker process died after {len(done)} of {len(chain_ids)} chains "
+                               f"(killed, out of memory, or crashed in its env or policy); no results were "
+                               f"kept") from error
+        finally:  # on any error the chains not yet started are dropped, not run to the end before it is raised
+            for future in pending:
+                future.cancel()
     return [done[i] for i in range(len(chain_ids))]
 
 

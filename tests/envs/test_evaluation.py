@@ -1,12 +1,14 @@
 """CALVIN's long-horizon metrics on hand-made results, and the chain runner on the real env."""
 
+import os
+
 import gymnasium as gym
 import pytest
 
 import envs  # noqa: F401
 from rich.console import Console
 
-from envs.evaluation import ChainResult, RandomPolicy, comparison_table, run_chains, summarize
+from envs.evaluation import ChainResult, RandomPolicy, comparison_table, run_chains, run_chains_parallel, summarize
 
 TASKS = ("open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block")
 
@@ -54,3 +56,25 @@ def test_same_seed_gives_the_same_table():
     for r in a:  # a chain ends on a failed subtask that used all 360 steps, or after 5 successes
         assert r.successes == 5 or r.steps[-1] == 360
         assert len(r.steps) == min(r.successes + 1, 5)
+
+
+class DiesOnChainTwo(RandomPolicy):
+    """A policy whose process dies (as if killed, or out of memory) when chain 2 begins."""
+
+    def begin_chain(self, chain_id: int) -> None:
+        if chain_id == 2:
+            os._exit(3)
+        super().begin_chain(chain_id)
+
+
+def dying_policy(env):
+    return DiesOnChainTwo(env.action_space, seed=0, per_chain=True)
+
+
+def state_chunk_env():
+    return gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, chains="eval")
+
+
+def test_a_worker_that_dies_ends_the_evaluation_with_one_error_instead_of_a_hang():
+    with pytest.raises(RuntimeError, match=r"an evaluation worker process died after \d of 4 chains"):
+        run_chains_parallel(state_chunk_env, dying_policy, range(4), workers=2, progress=False)
