@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
+import json
 import sys
 from pathlib import Path
 
@@ -42,6 +44,15 @@ DEFAULT_SFT = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
 # (README): with bc_q_floor 1e-6 the 1000-chunk run fell from Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the
 # default floor 1.0 it ends at 0.23.
 DEMO_SETTINGS = dict(learning_starts=200, actor_warmup_steps=600, batch_size=64)
+
+
+def run_settings(args) -> dict:
+    """What a post-trained tempo.zip was made from: reused only by a rerun with the same (the files by content)."""
+    def digest(path) -> str:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+    return {"sft_sha256": digest(args.sft), "conf_sha256": digest(args.conf_file), "timesteps": args.timesteps,
+            "seed": args.seed, "demo_settings": DEMO_SETTINGS}
 
 
 def post_train(sft: Path, out: Path, timesteps: int, seed: int, conf_file: Path) -> Path:
@@ -99,10 +110,15 @@ def main(argv=None) -> int:
     summaries = {"SFT": evaluate_model(args.sft, args.n_chains, args.workers, args.seed)}
     tempo_path = args.out / "tempo.zip"
     console.rule(f"2/3  TEMPO post-training, {args.timesteps} chunks on {ENV_ID}")
-    if tempo_path.is_file() and not args.retrain:
-        console.print(f"reusing {tempo_path} (--retrain to train again)")
+    settings_path, settings = args.out / "tempo_settings.json", run_settings(args)
+    made_from = json.loads(settings_path.read_text()) if settings_path.is_file() else None
+    if tempo_path.is_file() and not args.retrain and made_from == settings:
+        console.print(f"reusing {tempo_path}, made with these settings (--retrain to train again)")
     else:
+        if tempo_path.is_file() and not args.retrain:
+            console.print(f"{tempo_path} was made with other --sft/--timesteps/--seed/--conf-file: training again")
         tempo_path = post_train(args.sft, args.out, args.timesteps, args.seed, args.conf_file)
+        atomic_write_json(settings_path, settings)
     console.rule("3/3  TEMPO policy")
     summaries[f"TEMPO ({args.timesteps} chunks)"] = evaluate_model(tempo_path, args.n_chains, args.workers, args.seed)
     console.print(comparison_table(summaries, title=f"Scene D, first {args.n_chains} evaluation chains"))

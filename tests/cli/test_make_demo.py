@@ -31,6 +31,9 @@ def test_demo_post_trains_evaluates_both_and_reuses_its_model(demo_module, tiny_
     assert "SFT" in capsys.readouterr().out
     assert demo_module.main(args) == 0  # a rerun reuses the trained model
     assert "reusing" in capsys.readouterr().out
+    assert demo_module.main(args + ["--seed", "1"]) == 0  # another seed is another model, never relabelled
+    assert "made with other --sft/--timesteps/--seed/--conf-file: training again" in capsys.readouterr().out
+    assert json.loads((tmp_path / "demo" / "tempo_settings.json").read_text())["seed"] == 1
 
 
 def test_demo_refuses_bad_arguments(demo_module, tmp_path, capsys):
