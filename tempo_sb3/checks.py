@@ -26,3 +26,11 @@ def positive_number(name: str, value) -> float:
         raise ValueError(f"{name} must be a number > 0, got {value!r}")
     return float(value)
 
+
+
+def number_in(name: str, value, low: float, high: float = float("inf")) -> float:
+    """``value`` as a float if it is a real number in [low, high]."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not low <= value <= high:
+        bounds = f">= {low}" if high == float("inf") else f"in [{low}, {high}]"
+        raise ValueError(f"{name} must be a number {bounds}, got {value!r}")
+    return float(value)

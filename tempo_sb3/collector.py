@@ -24,7 +24,7 @@ from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from tempo_sb3.buffers import add_transition, latent_buffer, layout_size, sample_batch
-from tempo_sb3.checks import positive_int
+from tempo_sb3.checks import non_negative_int, number_in, positive_int, positive_number
 from tempo_sb3.demo_replay import demo_buffers
 from tempo_sb3.model_files import atomic_write, save_checked
 from tempo_sb3.policies import VLAPolicy, load_model
@@ -58,6 +58,13 @@ class LatentCollector(OffPolicyAlgorithm):
                  drift_probe_size: int = 256,
                  policy_kwargs: dict | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device="cpu", _init_setup_model: bool = True, **recipe_switches):
+        _check_sb3_arguments(buffer_size=buffer_size, learning_starts=learning_starts, batch_size=batch_size,
+                             tau=tau, gamma=gamma, gradient_steps=gradient_steps, critic_lr=critic_lr,
+                             drift_probe_size=drift_probe_size)
+        for name, value in dict(latent_noise=latent_noise, action_noise_std=action_noise_std, target_noise=target_noise,
+                                target_noise_clip=target_noise_clip, latent_target_noise=latent_target_noise,
+                                latent_target_noise_clip=latent_target_noise_clip).items():
+            number_in(name, value, 0.0)  # noise scales and clips: 0 turns one off, below 0 means nothing
         self.recipe = recipe
         self.recipe_values = dataclasses.asdict(resolve_recipe(recipe, recipe_switches))  # JSON-able when saved
         self.latent_noise, self.action_noise_std = latent_noise, action_noise_std
@@ -296,6 +303,23 @@ class LatentCollector(OffPolicyAlgorithm):
         for buffer in self.buffers.values():
             buffer.device = self.device
         self.replay_buffer = self.buffers[self.loop_names[0]]
+
+
+def _check_sb3_arguments(buffer_size, learning_starts, batch_size, tau, gamma, gradient_steps, critic_lr,
+                         drift_probe_size) -> None:
+    """SB3's constructor takes these unchecked (``gamma=2.0`` or ``batch_size="64"`` would fail deep in a run, or
+    never); each gets a ValueError naming it."""
+    positive_int("buffer_size", buffer_size)
+    positive_int("batch_size", batch_size)
+    positive_int("drift_probe_size", drift_probe_size)
+    non_negative_int("learning_starts", learning_starts)
+    number_in("gamma", gamma, 0.0, 1.0)
+    number_in("tau", tau, 0.0, 1.0)
+    if not 0 < tau:
+        raise ValueError(f"tau must be in (0, 1], got {tau!r}")
+    positive_number("critic_lr", critic_lr)
+    if gradient_steps != -1:  # SB3's -1: as many gradient steps as env steps collected
+        positive_int("gradient_steps (or -1)", gradient_steps)
 
 
 def _check_task_set(task_set, env) -> frozenset | None:

@@ -313,6 +313,13 @@ def test_same_seed_gives_identical_training(pretrained):
     (dict(actor_adam_eps=-1.0), "actor_adam_eps must be a number > 0, got -1.0"),
     (dict(n_steps=0), "n_steps must be a positive int, got 0"),
     (dict(demo_inversion_steps=-1), "demo_inversion_steps must be a non-negative int, got -1"),
+    (dict(gamma=2.0), r"gamma must be a number in \[0.0, 1.0\], got 2.0"),
+    (dict(latent_noise=-0.1), "latent_noise must be a number >= 0.0, got -0.1"),
+    (dict(batch_size="sixty-four"), "batch_size must be a positive int, got 'sixty-four'"),
+    (dict(tau=0.0), r"tau must be in \(0, 1\], got 0.0"),
+    (dict(learning_starts=-1), "learning_starts must be a non-negative int, got -1"),
+    (dict(gradient_steps=0), r"gradient_steps \(or -1\) must be a positive int, got 0"),
+    (dict(critic_lr="3e-4"), "critic_lr must be a number > 0, got '3e-4'"),
 ])
 def test_bad_settings_give_one_clear_error(pretrained, kwargs, message):
     with pytest.raises(ValueError, match=message):
