@@ -154,6 +154,7 @@ class CalvinReplicaEnv(ReplicaEnv):
 
     # --- gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open()
         chain_k = self._check_options(options)
         super().reset(seed=seed)
         if seed is not None:

@@ -304,6 +304,7 @@ class RealWorldEnv(ReplicaEnv):
 
     # --- gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open()
         opening = self._check_options(options)
         super().reset(seed=seed)
         if opening is None:

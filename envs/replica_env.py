@@ -39,6 +39,7 @@ class ReplicaEnv(gym.Env):
         return self._transition(success, render=self.obs_mode == "rgb")
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             return self.render_static()
         return None
@@ -48,7 +49,13 @@ class ReplicaEnv(gym.Env):
             self.p.disconnect()
             self.p = None
 
+    def _check_open(self) -> None:
+        """A closed env has no physics left: say so, rather than PyBullet's "Not connected" from deep inside."""
+        if getattr(self, "p", None) is None:
+            raise RuntimeError(f"this {type(self).__name__} was closed; make a new env to step or reset")
+
     def _check_action(self, action, shape) -> np.ndarray:
+        self._check_open()
         array = np.asarray(action)
         if array.dtype.kind not in "fiu" or array.dtype == np.bool_:
             raise ValueError(f"action dtype {array.dtype} is not numeric; expected float32 of shape {shape}")

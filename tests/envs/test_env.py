@@ -268,6 +268,19 @@ def test_bad_reset_options_raise_and_env_stays_usable(options, match):
     env.close()
 
 
+@pytest.mark.parametrize("env_id, kwargs", [("CalvinReplica-D-v0", dict(action_chunk=10)),
+                                            ("BlockSlide-v0", {})])
+def test_a_closed_env_says_it_was_closed(env_id, kwargs):
+    env = gym.make(env_id, obs_mode="state", **kwargs)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(RuntimeError, match="was closed; make a new env"):
+        env.step(env.action_space.sample())
+    with pytest.raises(RuntimeError, match="was closed; make a new env"):
+        env.reset(seed=0)
+    env.close()  # closing twice is fine
+
+
 def test_absolute_actions_reach_the_commanded_pose():
     env = make(obs_mode="state", action_mode="absolute")
     obs, _ = env.reset(options={"chain": 0})
