@@ -4,8 +4,9 @@
         --group "TEMPO 5:1" runs/table5/eval_default_tempo_s*.json \\
         --group FlowerRL runs/table5/eval_default_flower_rl_s*.json --markdown
 
-Per group: SR1-SR5 averaged over its runs; Avg. Len. as mean ± std over the runs (population std, as the README's
-other tables), each run's own value; and the standard error of one run's Avg. Len. from its chains' scores
+Per group: SR1-SR5 averaged over its runs; Avg. Len. as mean ± sample std over the runs (ddof 1; tables in the
+README made before 2026-12-23 give the population std) with the 95 % t-interval of the mean over runs, each run's
+own value; and the standard error of one run's Avg. Len. from its chains' scores
 (SR_k - SR_{k+1} is the share of chains scoring exactly k), which says how much of a gap between runs is chain noise.
 
 Two runs on the same chains, chain by chain (``--pair A.json B.json``, repeatable): the mean of A's score minus B's
@@ -25,6 +26,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 from rich.console import Console
 from rich.table import Table
 
@@ -62,11 +64,22 @@ def avg_len_standard_error(summary: dict) -> float:
     return math.sqrt(variance / summary["n_chains"])
 
 
+def seed_interval(values) -> tuple[float, float | None, float | None]:
+    """Sample std over runs, and the 95 % t-interval of their mean (no bounds for a single run)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        return 0.0, None, None
+    std = float(values.std(ddof=1))
+    half = float(stats.t.ppf(0.975, len(values) - 1)) * std / math.sqrt(len(values))
+    return std, float(values.mean()) - half, float(values.mean()) + half
+
+
 def group_row(name: str, summaries: list[dict]) -> dict:
     lengths = np.array([s["avg_len"] for s in summaries])
+    std, low, high = seed_interval(lengths)
     return dict(name=name, runs=len(summaries), n_chains=summaries[0]["n_chains"],
                 sr=np.mean([s["sr"] for s in summaries], axis=0).tolist(),
-                avg_len=float(lengths.mean()), avg_len_std=float(lengths.std()), avg_lens=lengths.tolist(),
+                avg_len=float(lengths.mean()), avg_len_std=std, avg_len_ci95=[low, high], avg_lens=lengths.tolist(),
                 run_standard_error=float(np.mean([avg_len_standard_error(s) for s in summaries])))
 
 
@@ -123,12 +136,15 @@ def _pair_cells(row: dict) -> list[str]:
 
 def _cells(row: dict) -> list[str]:
     spread = f" ± {row['avg_len_std']:.3f}" if row["runs"] > 1 else ""
+    low, high = row["avg_len_ci95"]
+    interval = f"[{low:.3f}, {high:.3f}]" if row["runs"] > 1 else "–"
     each = ", ".join(f"{x:.3f}" for x in row["avg_lens"])
     return ([str(row["runs"])] + [f"{100 * s:.1f}%" for s in row["sr"]]
-            + [f"{row['avg_len']:.3f}{spread}", each, f"{row['run_standard_error']:.3f}"])
+            + [f"{row['avg_len']:.3f}{spread}", interval, each, f"{row['run_standard_error']:.3f}"])
 
 
-HEADERS = ["runs", *(f"SR{k}" for k in range(1, CHAIN_LENGTH + 1)), "Avg. Len.", "each run", "s.e. of one run"]
+HEADERS = ["runs", *(f"SR{k}" for k in range(1, CHAIN_LENGTH + 1)), "Avg. Len. (± sample std)", "95 % interval",
+           "each run", "s.e. of one run"]
 
 
 def rich_table(rows: list[dict]) -> Table:

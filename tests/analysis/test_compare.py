@@ -30,12 +30,14 @@ def test_groups_average_over_seeds(tmp_path):
     c = evaluation_file(tmp_path, "c", [3, 1, 0, 0])  # 1.0
     sft, tempo = compare([("SFT", [a]), ("TEMPO", [b, c])])
     assert (sft["runs"], sft["avg_len"], sft["avg_len_std"]) == (1, 0.5, 0.0)
-    assert tempo["avg_len"] == pytest.approx(0.75) and tempo["avg_len_std"] == pytest.approx(0.25)
+    assert tempo["avg_len"] == pytest.approx(0.75) and tempo["avg_len_std"] == pytest.approx(np.sqrt(0.125))  # ddof 1
+    half = 12.7062 * np.sqrt(0.125) / np.sqrt(2)  # t(0.975, 1 degree of freedom) times the s.e. over the two runs
+    assert tempo["avg_len_ci95"] == pytest.approx([0.75 - half, 0.75 + half], abs=1e-3)
     assert tempo["avg_lens"] == [0.5, 1.0]
     assert tempo["sr"] == pytest.approx([0.375, 0.25, 0.125, 0.0, 0.0])
     table = markdown_table([sft, tempo])
-    assert "| TEMPO | 2 | 37.5% | 25.0% | 12.5% | 0.0% | 0.0% | 0.750 ± 0.250 | 0.500, 1.000 |" in table
-    assert "| SFT | 1 | 50.0% | 0.0% | 0.0% | 0.0% | 0.0% | 0.500 | 0.500 |" in table
+    assert "| TEMPO | 2 | 37.5% | 25.0% | 12.5% | 0.0% | 0.0% | 0.750 ± 0.354 | [-2.427, 3.927] | 0.500, 1.000 |" in table
+    assert "| SFT | 1 | 50.0% | 0.0% | 0.0% | 0.0% | 0.0% | 0.500 | – | 0.500 |" in table
 
 
 def test_runs_on_different_chain_counts_are_refused(tmp_path):
