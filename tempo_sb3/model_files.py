@@ -28,7 +28,6 @@ import torch as th
 from gymnasium import spaces
 
 
-
 def atomic_write(path, write) -> Path:
     """Call ``write(f)`` on a temporary binary file beside ``path``, fsync it, rename it to ``path``."""
     path = Path(path)
