@@ -10,6 +10,7 @@
 #   bash experiments/markov_base.sh dagger40k  # a DAgger round driven by the 40k-step base; from its checkpoint to
 #                                              # 70k steps with and without the round's frames, on validation chains
 #   bash experiments/markov_base.sh report70k  # the one of those two the validation chains chose, on CALVIN's chains
+#   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -91,9 +92,10 @@ resume_from() {  # resume_from RUN FROM: RUN starts from FROM's checkpoint (SFT 
   if [ ! -e $1/policy.pt ] && [ ! -e $1/checkpoint.pt ]; then mkdir -p $1 && cp -r $2/checkpoint.pt $2/tb $1/; fi
 }
 
-validate() {  # validate RUN NAME: 200 validation chains of D (the training generator, seed 0), never CALVIN's
-  done_or $R/val_$2_D_200.json || $PY evaluate.py --model $1/policy.pt --scene D --validation-seed 0 \
-    --n-chains 200 --workers 2 --no-progress --json $R/val_$2_D_200.json
+validate() {  # validate RUN NAME [N]: N (200) validation chains of D (the training generator, seed 0), never CALVIN's
+  local n=${3:-200}
+  done_or $R/val_$2_D_$n.json || $PY evaluate.py --model $1/policy.pt --scene D --validation-seed 0 \
+    --n-chains $n --workers 2 --no-progress --json $R/val_$2_D_$n.json
 }
 
 dagger40k() {  # the 40k-step base drives half the segments whole, the expert labels every frame it visits
@@ -118,6 +120,16 @@ dagger40k() {  # the 40k-step base drives half the segments whole, the expert la
 report70k() {  # report70k NAME: the run the validation chains chose, once on CALVIN's 1000 chains
   done_or $R/eval_$1_D_1000.json || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D \
     --n-chains 1000 --workers 2 --no-progress --json $R/eval_$1_D_1000.json
+}
+
+dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains
+  $PY -m envs.demos --scenes D --episodes 80 --seed 10 --out $DATA/markov_d $REC &
+  $PY -m envs.demos --scenes D --episodes 80 --seed 11 --out $DATA/markov_d_s1 $REC; wait
+  [ -e $RUNS/sft/markov_d_40k/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_d $DATA/markov_d_s1 \
+    --out $RUNS/sft/markov_d_40k "${SFT[@]}" --steps 40000
+  validate $RUNS/sft/markov_d_40k sft_markov_d_40k 1000  # 200 chains resolve about 0.2 (docs/results.md)
+  done_or $R/eval_sft_markov_d_40k_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_d_40k/policy.pt --scene D \
+    --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_d_40k_D_1000.json
 }
 
 "$@"
