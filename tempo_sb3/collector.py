@@ -276,22 +276,16 @@ class LatentCollector(OffPolicyAlgorithm):
         """SB3's save, written atomically with its sha256 beside it: a kill while saving leaves the last zip whole."""
         if not isinstance(path, (str, os.PathLike)):
             return super().save(path, exclude, include)
-        path = Path(path)
-        if path.suffix == "":  # SB3's own rule for a path without an extension
-            path = path.with_suffix(".zip")
         buffer = io.BytesIO()
         super().save(buffer, exclude, include)
-        save_checked(path, buffer.getvalue())
+        save_checked(_with_default_suffix(path, ".zip"), buffer.getvalue())
 
     def save_replay_buffer(self, path) -> None:
         """Both buffers and the drift probe, written atomically (the pickle can be hundreds of MB)."""
         from stable_baselines3.common.save_util import save_to_pkl
 
-        path = Path(path)
-        if path.suffix == "":
-            path = path.with_suffix(".pkl")
         data = {"buffers": self.buffers, "drift_probe": self.drift_probe}
-        atomic_write(path, lambda f: save_to_pkl(f, data, self.verbose))
+        atomic_write(_with_default_suffix(path, ".pkl"), lambda f: save_to_pkl(f, data, self.verbose))
 
     def load_replay_buffer(self, path, truncate_last_traj: bool = True) -> None:
         from stable_baselines3.common.save_util import load_from_pkl
@@ -305,6 +299,12 @@ class LatentCollector(OffPolicyAlgorithm):
         self.replay_buffer = self.buffers[self.loop_names[0]]
 
 
+def _with_default_suffix(path, suffix: str) -> Path:
+    """SB3's rule for a save path without an extension: add the file type's own."""
+    path = Path(path)
+    return path if path.suffix else path.with_suffix(suffix)
+
+
 def _check_sb3_arguments(buffer_size, learning_starts, batch_size, tau, gamma, gradient_steps, critic_lr,
                          drift_probe_size) -> None:
     """SB3's constructor takes these unchecked (``gamma=2.0`` or ``batch_size="64"`` would fail deep in a run, or
@@ -314,8 +314,7 @@ def _check_sb3_arguments(buffer_size, learning_starts, batch_size, tau, gamma, g
     positive_int("drift_probe_size", drift_probe_size)
     non_negative_int("learning_starts", learning_starts)
     number_in("gamma", gamma, 0.0, 1.0)
-    number_in("tau", tau, 0.0, 1.0)
-    if not 0 < tau:
+    if number_in("tau", tau, 0.0, 1.0) == 0:  # 0 would freeze the target networks
         raise ValueError(f"tau must be in (0, 1], got {tau!r}")
     positive_number("critic_lr", critic_lr)
     if gradient_steps != -1:  # SB3's -1: as many gradient steps as env steps collected
