@@ -10,6 +10,8 @@
 #   bash experiments/markov_base.sh dagger40k  # a DAgger round driven by the 40k-step base; from its checkpoint to
 #                                              # 70k steps with and without the round's frames, on validation chains
 #   bash experiments/markov_base.sh report70k  # the one of those two the validation chains chose, on CALVIN's chains
+#   bash experiments/markov_base.sh more       # 480 more ABC episodes (4x the frames); from the 40k checkpoint to
+#                                              # 70k steps on all of them, against the 70k control, validation chains
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -120,6 +122,16 @@ dagger40k() {  # the 40k-step base drives half the segments whole, the expert la
 report70k() {  # report70k NAME: the run the validation chains chose, once on CALVIN's 1000 chains
   done_or $R/eval_$1_D_1000.json || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D \
     --n-chains 1000 --workers 2 --no-progress --json $R/eval_$1_D_1000.json
+}
+
+more() {  # the fit overfits its 80 episodes (markov_fit: R^2 0.96 on them, 0.45 held out): 4x the episodes
+  $PY -m envs.demos --scenes A B C --episodes 240 --seed 2 --out $DATA/markov_abc_s2 $REC &
+  $PY -m envs.demos --scenes A B C --episodes 240 --seed 3 --out $DATA/markov_abc_s3 $REC; wait
+  local run=$RUNS/sft/markov_abc_more_70k
+  resume_from $run $RUNS/sft/markov_abc_40k
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
+    $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 70000
+  validate $run sft_markov_abc_more_70k  # against the control, val_sft_markov_abc_70k_D_200.json
 }
 
 dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains
