@@ -12,6 +12,8 @@
 #   bash experiments/markov_base.sh report70k  # the one of those two the validation chains chose, on CALVIN's chains
 #   bash experiments/markov_base.sh more       # 480 more ABC episodes (4x the frames); from the 40k checkpoint to
 #                                              # 70k steps on all of them, against the 70k control, validation chains
+#   bash experiments/markov_base.sh fitmore    # markov_fit on 80 and on 560 ABC episodes, scored held out and on its own
+#                                              # frames
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -132,6 +134,15 @@ more() {  # the fit overfits its 80 episodes (markov_fit: R^2 0.96 on them, 0.45
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
     $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 70000
   validate $run sft_markov_abc_more_70k  # against the control, val_sft_markov_abc_70k_D_200.json
+}
+
+fitmore() {  # does the fit generalise better from more episodes? held out: the base's second recording, always
+  for train in markov_abc "markov_abc markov_abc_s2 markov_abc_s3"; do
+    local name=$(echo $train | tr ' ' '+')
+    done_or $R/markov_fit_abc_$name.txt || $PY experiments/markov_fit.py --train $(printf "$DATA/%s " $train) \
+      --test $DATA/markov_abc_s1 --steps 20000 --training-scores > $R/markov_fit_abc_$name.txt
+    cat $R/markov_fit_abc_$name.txt
+  done
 }
 
 dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains

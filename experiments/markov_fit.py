@@ -13,7 +13,9 @@ on the same frames (successful segments: every frame with the expert's own label
 actions sent before the frame (zeros before the episode's first), which a policy could be given, as it sent them.
 Language is left out on purpose (the task is given exactly), so that what the first cannot fit is what the
 observation does not determine. The table gives the held-out mean squared error and R^2 of each, overall and for
-translation, rotation and gripper. The target - TCP row is left out for recordings made under another action
+translation, rotation and gripper; ``--training-scores`` adds each model's scores on (up to 20,000 of) its own training
+frames, which tell a function the MLP cannot represent (both low) from one it fits but does not generalise from the
+recordings' episodes (high on its own frames, low held out). The target - TCP row is left out for recordings made under another action
 reference than CALVIN's integrating target.
 """
 
@@ -37,6 +39,7 @@ from tempo_sb3.recordings import actions_before, load_shard, read_manifest
 TASKS = sorted(TRAIN_INSTRUCTIONS)
 GROUPS = {"all": slice(0, 7), "translation": slice(0, 3), "rotation": slice(3, 6), "gripper": slice(6, 7)}
 HISTORY = 10  # actions: one chunk
+TRAINING_SCORED = 20_000  # training frames --training-scores scores a model on (a fixed random subset)
 
 
 def commanded_targets(robot_obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +129,8 @@ def main(argv=None) -> int:
     parser.add_argument("--test", nargs="+", required=True, help="held-out recordings to score on")
     parser.add_argument("--steps", type=int, default=8000, help="Adam steps of batch 256 per model")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--training-scores", action="store_true",
+                        help="also score each model on (up to 20,000 of) its own training frames")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     try:
@@ -149,6 +154,10 @@ def main(argv=None) -> int:
         model = fit(inputs(train), train["action"], args.steps, args.seed)
         row = scores(model, inputs(test), test["action"])
         table.add_row(label, *(f"{mse:.3f} ({r2:.2f})" for mse, r2 in row.values()))
+        if args.training_scores:
+            own = np.random.default_rng(args.seed).permutation(len(train["action"]))[:TRAINING_SCORED]
+            row = scores(model, inputs(train)[own], train["action"][own])
+            table.add_row("  (its own training frames)", *(f"{mse:.3f} ({r2:.2f})" for mse, r2 in row.values()))
     console = Console()
     console.width = max(console.width, 120)
     console.print(table)

@@ -78,3 +78,16 @@ def test_a_markov_recording_is_fitted_on_the_experts_labels_of_every_frame(scrip
     assert len(data["action"]) == len(labels)
     np.testing.assert_array_equal(data["action"], labels)
     assert data["observed"].shape[1] == 15 + 24 + 18 + len(script.TASKS)  # layout_obs among the inputs
+
+
+def test_training_scores_score_the_models_own_frames(script, recording, capsys):
+    """Fitted and scored on the same recording, each model's training-frame row repeats its held-out row (the same
+    frames, up to order), one per input set."""
+    assert script.main(["--train", str(recording), "--test", str(recording), "--steps", "3",
+                        "--training-scores"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "(" in line and "│" in line]
+    held_out = [line for line in lines if "own training frames" not in line]
+    own = [line for line in lines if "own training frames" in line]
+    assert len(own) == len(held_out) >= 2
+    for a, b in zip(held_out, own):
+        assert a.split("│")[2:] == b.split("│")[2:]
