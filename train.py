@@ -12,11 +12,15 @@ experiment manager (``rl_zoo3.train``, with these algorithms registered): its YA
 (``--eval-freq``), CheckpointCallback (``--save-freq``), continuing a run (``-i model.zip``, with the replay buffer
 next to it when saved with ``--save-replay-buffer``) and TensorBoard (``--tensorboard-log``) work as for SB3's own
 algorithms; logs go to ``--log-folder``/ALGO/ENV_N. TensorBoard: ``tensorboard --logdir runs``.
+With ``--checkpoint-freq N`` a TEMPO / FlowerRL run keeps resume checkpoints (model, both buffers, counters; the
+last two, every N chunks; ``tempo_sb3/resume.py``): rerunning the same command after a kill continues the newest
+one in the same run folder, to the same budget.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -99,6 +103,73 @@ def reserve_run_id(log_path: str, env_name) -> int:
             run_id += 1
 
 
+def run_fingerprint(args) -> str:
+    """What makes two train.py commands the same run (for resuming): everything that changes what it trains."""
+    from tempo_sb3.resume import command_fingerprint
+
+    def content(path):
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+
+    return command_fingerprint(dict(algo=args.algo, env=args.env, config=content(args.conf_file),
+                                    hyperparams=list(args.hyperparams), pretrained=content(args.pretrained),
+                                    trained_agent=content(args.trained_agent), seed=args.seed,
+                                    n_timesteps=args.n_timesteps, eval_freq=args.eval_freq,
+                                    eval_episodes=args.eval_episodes))
+
+
+def resumable_zoo(args, manager_class):
+    """Make rl-zoo3's experiment manager keep resume checkpoints and, where an unfinished run of the same command
+    has one, continue it in its own folder (``tempo_sb3/resume.py``). Returns the run-id function for rl-zoo3 and
+    (N, checkpoint) of the run continued, or None; ``run_zoo`` puts the manager's methods back afterwards."""
+    from tempo_sb3.resume import (RESUME_FOLDER, CheckpointEvery, find_resumable, mark_finished, mark_run)
+
+    fingerprint = run_fingerprint(args)
+    log_path = str(Path(args.log_folder) / args.algo)
+    found = None if args.trained_agent else find_resumable(log_path, args.env, fingerprint)
+
+    def run_id(path, env_name) -> int:  # rl-zoo3 names the folder ENV_(id + 1)
+        if found is not None:
+            return found[0] - 1
+        claimed = reserve_run_id(path, env_name)
+        mark_run(Path(path) / f"{env_name}_{claimed + 1}", fingerprint)
+        return claimed
+
+    create_callbacks, learn, save = (manager_class.create_callbacks, manager_class.learn,
+                                     manager_class.save_trained_model)
+
+    def with_checkpoints(manager):
+        create_callbacks(manager)
+        manager.callbacks.append(CheckpointEvery(Path(manager.save_path) / RESUME_FOLDER, args.checkpoint_freq,
+                                                 manager.n_timesteps))
+
+    def learn_the_rest(manager, model):
+        if found is not None:  # the budget is the run's own: go on from the checkpoint's step, counters kept
+            remaining, original = max(manager.n_timesteps - model.num_timesteps, 0), model.learn
+            Console(stderr=True).print(f"continuing {manager.save_path} from step {model.num_timesteps} "
+                                       f"({found[1]}), {remaining} steps to go")
+            # on the class, for this call only: an attribute of the model would be saved with it
+            klass, own = type(model), "learn" in type(model).__dict__
+            klass.learn = lambda self, _total, **kwargs: original.__func__(self, remaining,
+                                                                           reset_num_timesteps=False, **kwargs)
+            try:
+                return learn(manager, model)
+            finally:
+                if own:
+                    klass.learn = original.__func__
+                else:
+                    del klass.learn
+        learn(manager, model)
+
+    def save_and_close(manager, model):
+        save(manager, model)
+        if model.num_timesteps >= manager.n_timesteps:  # not after a Ctrl-C, which rl-zoo3 also saves at
+            mark_finished(Path(manager.save_path))
+
+    manager_class.create_callbacks, manager_class.learn = with_checkpoints, learn_the_rest
+    manager_class.save_trained_model = save_and_close
+    return run_id, found
+
+
 def run_zoo(args) -> int:
     """Register TEMPO / FlowerRL with rl-zoo3 and hand the run to its experiment manager."""
     import rl_zoo3
@@ -108,6 +179,10 @@ def run_zoo(args) -> int:
     rl_zoo3.ALGOS.update(rl_algorithms())
     rl_zoo3.train.ALGOS = rl_zoo3.exp_manager.ALGOS = rl_zoo3.ALGOS
     rl_zoo3.exp_manager.get_latest_run_id = reserve_run_id  # its only use: naming this run's folder
+    found, manager = None, rl_zoo3.exp_manager.ExperimentManager
+    methods = {name: getattr(manager, name) for name in ("create_callbacks", "learn", "save_trained_model")}
+    if args.checkpoint_freq > 0:
+        rl_zoo3.exp_manager.get_latest_run_id, found = resumable_zoo(args, manager)
     argv = ["rl_zoo3", "--algo", args.algo, "--env", args.env, "--conf-file", str(args.conf_file),
             "--gym-packages", "envs", "--seed", str(args.seed), "--eval-freq", str(args.eval_freq),
             "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.save_freq),
@@ -120,8 +195,9 @@ def run_zoo(args) -> int:
             argv += ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in env_kwargs.items())]
     if args.tensorboard_log:
         argv += ["--tensorboard-log", str(args.tensorboard_log)]
-    if args.trained_agent:
-        argv += ["--trained-agent", str(args.trained_agent)]
+    if args.trained_agent or found is not None:
+        # rl-zoo3 loads replay_buffer.pkl from beside the zip, which is where a resume checkpoint keeps it
+        argv += ["--trained-agent", str(args.trained_agent or found[1] / "model.zip")]
     if args.n_timesteps:
         argv += ["--n-timesteps", str(args.n_timesteps)]
     if args.save_replay_buffer:
@@ -134,7 +210,11 @@ def run_zoo(args) -> int:
     if overrides:
         argv += ["--hyperparams", *overrides]
     sys.argv = argv
-    rl_zoo3.train.train()
+    try:
+        rl_zoo3.train.train()
+    finally:
+        for name, method in methods.items():
+            setattr(manager, name, method)
     return 0
 
 
@@ -197,6 +277,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     rl.add_argument("-i", "--trained-agent", default="", help="a saved model.zip to continue training")
     rl.add_argument("-n", "--n-timesteps", type=int, default=0, help="override the YAML's n_timesteps")
     rl.add_argument("--save-replay-buffer", action="store_true", help="save both buffers next to the model")
+    rl.add_argument("--checkpoint-freq", type=int, default=-1,
+                    help="keep resume checkpoints (model, both buffers, counters) every N chunks; rerunning the "
+                         "same command continues the newest (-1: off)")
     rl.add_argument("-f", "--log-folder", type=Path, default=Path("logs"), help="rl-zoo3 log folder")
     rl.add_argument("--progress", action="store_true", help="progress bar")
     rl.add_argument("-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE",
@@ -208,7 +291,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                              ("--seed", args.seed, 0), ("--threads", args.threads, 1)):
         if value is not None and value < low:
             parser.error(f"{flag} must be >= {low}, got {value}")
-    for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq)):
+    for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq),
+                        ("--checkpoint-freq", args.checkpoint_freq)):
         if value is not None and value != -1 and value < 1:
             parser.error(f"{flag} must be -1 (off) or >= 1, got {value}")
     if args.algo == "sft":
