@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -36,6 +37,7 @@ from rich.console import Console
 
 import envs
 from envs.checks import positive_int, require
+from envs.chain_journal import ChainJournal
 from envs.evaluation import RandomPolicy, SubtaskUnsupported, print_summary, run_chains_parallel, summarize
 from envs.experts.motion import REFERENCES
 from envs.files import atomic_write_json
@@ -217,17 +219,33 @@ def evaluate_trials(args, chunk: int | None) -> int:
     return 0
 
 
-def _run(args, chunk: int | None) -> list:
-    """CALVIN's chains (or the validation chains) over ``--workers`` processes."""
-    return run_chains_parallel(
+def _run(args, chunk: int | None, journal=None) -> list:
+    """CALVIN's chains (or the validation chains) over ``--workers`` processes; with a ``journal``, the chains it
+    holds are taken from it and each new one is added to it as it finishes."""
+    finished = journal.finished if journal is not None else {}
+    todo = [k for k in range(args.n_chains) if k not in finished]
+    new = run_chains_parallel(
         functools.partial(make_env, args.scene, args.obs_mode, chunk, getattr(args, "resolutions", None),
                           args.instructions, getattr(args, "action_history", 0), args.action_reference,
                           getattr(args, "layout_obs", False), args.validation_seed),
         # the policy parse_args loaded; worker processes get it pickled (a few MB), never reading the file again
         functools.partial(make_policy, args.policy, args.seed, deterministic=not args.stochastic,
                           model=args.loaded_model, expert_reference=args.expert_reference, expert=args.expert),
-        range(args.n_chains), workers=args.workers, progress=not args.no_progress,
-    )
+        todo, workers=args.workers, progress=not args.no_progress,
+        on_result=journal.add if journal is not None else None,
+    ) if todo else []
+    by_chain = {**finished, **{r.chain_id: r for r in new}}
+    return [by_chain[k] for k in range(args.n_chains)]
+
+
+def journal_settings(args) -> dict:
+    """What makes two evaluations the same (for continuing one from its journal): the model file's content and
+    every setting that changes a chain's result."""
+    model = hashlib.sha256(args.model.read_bytes()).hexdigest() if args.model is not None else None
+    return dict(policy=args.policy, model_sha256=model, scene=args.scene, seed=args.seed, obs_mode=args.obs_mode,
+                action_chunk=args.action_chunk, instructions=args.instructions, stochastic=args.stochastic,
+                action_reference=args.action_reference, validation_seed=args.validation_seed,
+                expert=args.expert, expert_reference=args.expert_reference)
 
 
 def main(argv=None) -> int:
@@ -235,9 +253,18 @@ def main(argv=None) -> int:
     chunk = None if args.action_chunk == 1 else args.action_chunk
     if args.env is not None:
         return evaluate_trials(args, chunk)
+    journal = None
+    if args.json is not None:  # finished chains are kept beside --json; a rerun runs only the rest
+        try:
+            journal = ChainJournal(args.json.with_name(args.json.name + ".partial"), journal_settings(args))
+        except ValueError as error:
+            Console(stderr=True).print(f"[red]error:[/red] {error}")
+            return 2
+        if journal.finished:
+            Console(stderr=True).print(f"continuing from {journal.path}: {len(journal.finished)} chains finished")
     try:
-        results = _run(args, chunk)
-    except RuntimeError as error:  # a worker process died: one line, nothing written
+        results = _run(args, chunk, journal)
+    except RuntimeError as error:  # a worker process kept dying: one line; the finished chains stay journalled
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return 1
     summary = summarize(results)
@@ -258,6 +285,7 @@ def main(argv=None) -> int:
                       "not CALVIN's 1000")
     if args.json is not None:
         atomic_write_json(args.json, summary)
+        journal.remove()
         console.print(f"wrote {args.json}")
     return 0
 

@@ -102,12 +102,15 @@ def _progress(disable: bool) -> LoggedProgress:
     return LoggedProgress(*columns, disable=disable, transient=False)
 
 
-def run_chains(env, policy: Callable, chain_ids: Sequence[int], progress: bool = True) -> list[ChainResult]:
+def run_chains(env, policy: Callable, chain_ids: Sequence[int], progress: bool = True,
+               on_result: Callable[[ChainResult], None] | None = None) -> list[ChainResult]:
     results: list[ChainResult] = []
     with _progress(disable=not progress) as bar:
         job = bar.add_task("chains", total=len(chain_ids), avg=0.0)
         for k in chain_ids:
             results.append(run_chain(env, policy, int(k)))
+            if on_result is not None:
+                on_result(results[-1])
             bar.update(job, advance=1, avg=float(np.mean([r.successes for r in results])))
     return results
 
@@ -121,44 +124,61 @@ def _init_worker(make_env: Callable, make_policy: Callable) -> None:
 
 
 def run_chains_parallel(make_env: Callable, make_policy: Callable, chain_ids: Sequence[int], workers: int = 1,
-                        progress: bool = True, start_method: str = "spawn") -> list[ChainResult]:
+                        progress: bool = True, start_method: str = "spawn", retries: int = 2,
+                        on_result: Callable[[ChainResult], None] | None = None) -> list[ChainResult]:
     """``run_chains`` over ``workers`` processes, each with its own env (``make_env()``) and policy
     (``make_policy(env)``); both callables must pickle (module-level functions or ``functools.partial``).
 
     Chains are handed out one at a time and the results come back in the order of ``chain_ids``. The table equals
     the one-process table when a chain's result depends only on the chain: the env resets its physics at each chain,
     and a seeded policy must reseed per chain (``begin_chain``), as ``RandomPolicy(per_chain=True)`` does.
-    ``workers=1`` runs in this process. A worker that dies (killed, out of memory) ends the run with one
-    ``RuntimeError`` instead of a wait on its chain that never ends.
+    ``workers=1`` runs in this process. A worker that dies (killed, out of memory) takes the pool with it: the
+    finished chains are kept and the rest run again in a new pool, at most ``retries`` times, then one
+    ``RuntimeError`` (never a wait on a chain that never ends, never a chain lost or counted twice).
+    ``on_result(result)`` is called in this process as each chain finishes (evaluate.py keeps a journal with it).
     """
     positive_int("workers", workers)
     chain_ids = [int(k) for k in chain_ids]
     if workers == 1 or len(chain_ids) <= 1:
         env = make_env()
         try:
-            return run_chains(env, make_policy(env), chain_ids, progress=progress)
+            return run_chains(env, make_policy(env), chain_ids, progress=progress, on_result=on_result)
         finally:
             env.close()
     done: dict[int, ChainResult] = {}
     context = multiprocessing.get_context(start_method)
-    with _progress(disable=not progress) as bar, ProcessPoolExecutor(
-        min(int(workers), len(chain_ids)), mp_context=context, initializer=_init_worker, initargs=(make_env, make_policy)
-    ) as pool:
+    with _progress(disable=not progress) as bar:
         job = bar.add_task("chains", total=len(chain_ids), avg=0.0)
-        pending = [pool.submit(_run_indexed, item) for item in enumerate(chain_ids)]
+        for attempt in range(retries + 1):
+            todo = [(i, k) for i, k in enumerate(chain_ids) if i not in done]
+            try:
+                _run_pool(context, min(int(workers), len(todo)), make_env, make_policy, todo, done, bar, job,
+                          on_result)
+                break
+            except BrokenProcessPool as error:  # a worker was killed or crashed: stop waiting on it
+                if attempt == retries:
+                    raise RuntimeError(f"an evaluation worker process died {retries + 1} times (killed, out of "
+                                       f"memory, or crashed in its env or policy); {len(done)} of "
+                                       f"{len(chain_ids)} chains finished") from error
+                Console(stderr=True).print(f"[yellow]an evaluation worker died; running the {len(chain_ids) - len(done)} "
+                                  f"unfinished chains again in new processes")
+    return [done[i] for i in range(len(chain_ids))]
+
+
+def _run_pool(context, workers: int, make_env, make_policy, todo, done: dict, bar, job, on_result) -> None:
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                             initargs=(make_env, make_policy)) as pool:
+        pending = [pool.submit(_run_indexed, item) for item in todo]
         try:
             for future in as_completed(pending):
                 position, result = future.result()
                 done[position] = result
+                if on_result is not None:
+                    on_result(result)
                 bar.update(job, advance=1, avg=float(np.mean([r.successes for r in done.values()])))
-        except BrokenProcessPool as error:  # a worker was killed or crashed: stop, never wait on it forever
-            raise RuntimeError(f"an evaluation worker process died after {len(done)} of {len(chain_ids)} chains "
-                               f"(killed, out of memory, or crashed in its env or policy); no results were "
-                               f"kept") from error
         finally:  # on any error the chains not yet started are dropped, not run to the end before it is raised
             for future in pending:
                 future.cancel()
-    return [done[i] for i in range(len(chain_ids))]
 
 
 def _run_indexed(item: tuple[int, int]) -> tuple[int, ChainResult]:

@@ -1,5 +1,6 @@
 """CALVIN's long-horizon metrics on hand-made results, and the chain runner on the real env."""
 
+import functools
 import os
 
 import gymnasium as gym
@@ -75,6 +76,38 @@ def state_chunk_env():
     return gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, chains="eval")
 
 
-def test_a_worker_that_dies_ends_the_evaluation_with_one_error_instead_of_a_hang():
-    with pytest.raises(RuntimeError, match=r"an evaluation worker process died after \d of 4 chains"):
-        run_chains_parallel(state_chunk_env, dying_policy, range(4), workers=2, progress=False)
+def test_a_worker_that_keeps_dying_ends_the_evaluation_with_one_error_instead_of_a_hang():
+    with pytest.raises(RuntimeError, match=r"an evaluation worker process died 2 times .*; \d of 4 chains finished"):
+        run_chains_parallel(state_chunk_env, dying_policy, range(4), workers=2, progress=False, retries=1)
+
+
+class DiesOnceOnChainTwo(RandomPolicy):
+    """Dies when chain 2 begins the first time only (a marker file remembers it across processes)."""
+
+    def __init__(self, action_space, marker):
+        super().__init__(action_space, seed=0, per_chain=True)
+        self.marker = marker
+
+    def begin_chain(self, chain_id: int) -> None:
+        if chain_id == 2 and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os._exit(3)
+        super().begin_chain(chain_id)
+
+
+def once_dying_policy(marker, env):
+    return DiesOnceOnChainTwo(env.action_space, marker)
+
+
+def test_the_chains_of_a_dead_worker_run_again_and_each_chain_counts_once(tmp_path):
+    seen = []
+    results = run_chains_parallel(state_chunk_env, functools.partial(once_dying_policy, str(tmp_path / "died")),
+                                  range(4), workers=2, progress=False, on_result=seen.append)
+    assert (tmp_path / "died").exists()  # the worker did die
+    undisturbed = run_chains_parallel(state_chunk_env, dying_policy_free, range(4), workers=1, progress=False)
+    assert summarize(results) == summarize(undisturbed)
+    assert sorted(r.chain_id for r in seen) == [0, 1, 2, 3]  # reported once each
+
+
+def dying_policy_free(env):
+    return RandomPolicy(env.action_space, seed=0, per_chain=True)
