@@ -17,7 +17,9 @@ action space the chunk size; deterministic flow unless ``--stochastic``), ``rand
 chain; chunk env with 10-step chunks and cameras by default) and ``expert`` (the privileged scripted expert
 ``envs.experts.ScriptedExpert`` on the 7-D env with state observations; a subtask it has no skill for is scored as
 a failed subtask and listed after the table). ``--workers N`` splits the chains over N processes, each with its own
-env; the table is the same for any N.
+env; the table is the same for any N. A worker that dies has its unfinished chains run again in new processes (twice
+at most). With ``--json OUT`` the finished chains are journalled in ``OUT.partial`` (envs/chain_journal.py): after a
+kill, the same command runs only the rest and writes the table an uninterrupted run gives.
 
 ``--validation-seed S`` runs the same protocol on 1000 chains of the training generator instead (none of them
 CALVIN's): choose between checkpoints and recipes on those, and report CALVIN's chains once.
@@ -136,7 +138,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="control steps per policy action (1: 7-D env); default 10 for random, 1 for expert")
     parser.add_argument("--workers", type=int, default=1, help="processes to split the chains over")
     parser.add_argument("--json", type=Path, default=None,
-                        help="write avg_len, sr, per_task and each chain's score here")
+                        help="write avg_len, sr, per_task and each chain's score here; finished chains are kept in "
+                             "JSON.partial meanwhile, and a rerun after a kill runs only the rest")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.policy is None:
