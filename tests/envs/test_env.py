@@ -268,6 +268,17 @@ def test_bad_reset_options_raise_and_env_stays_usable(options, match):
     env.close()
 
 
+@pytest.mark.parametrize("env_id", ["CalvinReplica-D-v0", "BlockSlide-v0"])
+def test_an_env_whose_first_reset_raised_steps_after_a_good_reset(env_id):
+    env = gym.make(env_id, obs_mode="state")
+    with pytest.raises(Exception, match="[Ss]eed|chain"):  # Gymnasium's seeding error, or the env's ValueError
+        env.reset(seed=-1) if env_id == "BlockSlide-v0" else env.reset(options={"chain": 5000})
+    env.reset(seed=0)
+    _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert isinstance(reward, float) and not terminated and not truncated
+    env.close()
+
+
 @pytest.mark.parametrize("env_id, kwargs", [("CalvinReplica-D-v0", dict(action_chunk=10)),
                                             ("BlockSlide-v0", {})])
 def test_a_closed_env_says_it_was_closed(env_id, kwargs):
