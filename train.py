@@ -258,6 +258,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                           "--expert markov, e.g. DAgger rounds)")
     sft.add_argument("--no-layout", action="store_true",
                      help="leave the recordings' layout_obs out of the policy's observation (CALVIN's own state)")
+    sft.add_argument("--layout-mixing", action="store_true",
+                     help="in each batch, the layout parts a sample's task does not depend on stand where they stood "
+                          "in a random frame (most often another scene's), so the policy cannot read the scene off "
+                          "the whole layout")
     sft.add_argument("--expert", choices=("flow", "mse"), default="flow",
                      help="the action expert: FLOWER's rectified flow, or a regression chunk head (the fast baseline)")
     sft.add_argument("--standardize-actions", action="store_true",
@@ -325,7 +329,8 @@ def main(argv=None) -> int:
                        steps=args.steps, minutes=args.minutes, batch_size=args.batch_size, lr=args.lr, ema=args.ema,
                        lr_schedule=args.lr_schedule, lang_noise=args.lang_noise, action_history=args.action_history,
                        paraphrases=args.paraphrases, targets=args.targets,
-                       layout_obs=False if args.no_layout else None, expert=args.expert,
+                       layout_obs=False if args.no_layout else None, layout_mixing=args.layout_mixing,
+                       expert=args.expert,
                        standardize_actions=args.standardize_actions, mask_padding=args.mask_padding,
                        policy_kwargs=args.policy_kwargs, save_every=args.save_freq, seed=args.seed,
                        threads=args.threads)

@@ -25,6 +25,7 @@ from envs.robot import ACTION_REFERENCES, Panda
 from envs.scene import LAYOUT_PARTS, SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
 from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
+from envs.task_parts import task_layout_parts
 from envs.tasks import CALVIN_TASKS, is_task_success, validate_tasks
 
 EP_LEN = 360  # control steps per subtask (12 s at 30 Hz), CALVIN's EP_LEN
@@ -147,6 +148,12 @@ class CalvinReplicaEnv(ReplicaEnv):
         """The twelve training paraphrases of a CALVIN task (envs/language.py)."""
         (task,) = validate_tasks([task])
         return tuple(TRAIN_INSTRUCTIONS[task])
+
+    layout_parts = LAYOUT_PARTS  # what layout_obs holds, three numbers each, in this order
+
+    def task_layout_parts(self, task: str) -> tuple[str, ...]:
+        """The layout parts a task's skill depends on (envs/task_parts.py)."""
+        return task_layout_parts(task)
 
     @property
     def task(self) -> str:

@@ -7,7 +7,9 @@ step's return), ``render_static()`` (the third-person picture), ``obs_mode``, ``
 
 What it offers a learning library (docs/design.md, "5. The library and an env"): ``tasks``, the names of the tasks it
 poses (the ``info["task"]`` of its steps; a post-training ``task_set`` is checked against them),
-``training_instructions(task)``, the instructions SFT trains a task with, and ``embed_instruction(text)``, the language embedding its ``lang`` observation holds (to embed recorded instructions).
+``training_instructions(task)``, the instructions SFT trains a task with, ``embed_instruction(text)``, the language
+embedding its ``lang`` observation holds (to embed recorded instructions), and where the env has a ``layout_obs``
+option, ``layout_parts`` and ``task_layout_parts(task)``: what it reports, and what a task depends on.
 """
 
 from __future__ import annotations
@@ -27,6 +29,12 @@ class ReplicaEnv(gym.Env):
     def training_instructions(self, task: str) -> tuple[str, ...]:
         """The instructions ``task`` is trained with (a learner's SFT draws among them)."""
         raise NotImplementedError
+
+    layout_parts: tuple[str, ...] = ()  # the parts its ``layout_obs`` option reports, three numbers each, in order
+
+    def task_layout_parts(self, task: str) -> tuple[str, ...]:
+        """The parts of ``layout_parts`` that ``task`` depends on (SFT's ``layout_mixing`` varies the others)."""
+        raise NotImplementedError(f"{type(self).__name__} reports no layout parts")
 
     @staticmethod
     def embed_instruction(text: str) -> np.ndarray:

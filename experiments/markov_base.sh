@@ -14,6 +14,8 @@
 #                                              # 70k steps on all of them, against the 70k control, validation chains
 #   bash experiments/markov_base.sh fitmore    # markov_fit on 80 and on 560 ABC episodes, scored held out and on its own
 #                                              # frames
+#   bash experiments/markov_base.sh mixing     # from the 560-episode run's 70k checkpoint, 30k more steps with
+#                                              # layout mixing and without it, on validation chains
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -93,7 +95,7 @@ seed1() {  # the base's recipe with SFT seed 1 on the same recordings
 }
 
 resume_from() {  # resume_from RUN FROM: RUN starts from FROM's checkpoint (SFT resumes bit-identically)
-  if [ ! -e $1/policy.pt ] && [ ! -e $1/checkpoint.pt ]; then mkdir -p $1 && cp -r $2/checkpoint.pt $2/tb $1/; fi
+  if [ ! -e $1/policy.pt ] && [ ! -e $1/checkpoint.pt ]; then mkdir -p $1 && cp -r $2/checkpoint.pt* $2/tb $1/; fi
 }
 
 validate() {  # validate RUN NAME [N]: N (200) validation chains of D (the training generator, seed 0), never CALVIN's
@@ -142,6 +144,17 @@ fitmore() {  # does the fit generalise better from more episodes? held out: the 
     done_or $R/markov_fit_abc_$name.txt || $PY experiments/markov_fit.py --train $(printf "$DATA/%s " $train) \
       --test $DATA/markov_abc_s1 --steps 20000 --training-scores > $R/markov_fit_abc_$name.txt
     cat $R/markov_fit_abc_$name.txt
+  done
+}
+
+mixing() {  # the layout as a scene code: vary the parts a task does not depend on (--layout-mixing)
+  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  for variant in mixing plain; do
+    local run=$RUNS/sft/markov_abc_more_100k_$variant
+    resume_from $run $RUNS/sft/markov_abc_more_70k
+    [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps 100000 \
+      $([ $variant = mixing ] && echo --layout-mixing)
+    validate $run sft_markov_abc_more_100k_$variant
   done
 }
 

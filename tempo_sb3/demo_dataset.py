@@ -64,14 +64,24 @@ class DemoDataset:
     whose chunk holds a perturbation left out). ``targets="expert"``: the recording's ``expert_actions`` (a Markov
     expert's action at every frame, also where a policy or noise drove, as under DAgger), so every frame of every
     segment is a sample, successful or not; a failed segment's last frames, whose chunk would run past its end,
-    are left out (no oracle ended it there, so "hold still" is no label)."""
+    are left out (no oracle ended it there, so "hold still" is no label).
+
+    ``layout_mixing=True`` (needs ``layout_obs``): in every batch, each layout part a sample's task does not depend on
+    (the env's ``task_layout_parts(task)``) is replaced by that part as it stood in a random frame of the dataset,
+    most often another scene's. The expert's label does not depend on those parts, so the sample stays true; what
+    changes is that the policy can no longer tell the training scene from the whole layout and act on that,
+    which fails in a scene whose combination of parts it never saw (docs/results.md, "The layout as a scene
+    code")."""
 
     def __init__(self, directories: Sequence[str | Path], obs_mode: str, chunk: int = 10, action_history: int = 0,
-                 paraphrases: int | None = None, env=None, targets: str = "executed", layout_obs: bool = False):
+                 paraphrases: int | None = None, env=None, targets: str = "executed", layout_obs: bool = False,
+                 layout_mixing: bool = False):
         """``env``: where the tasks' training instructions and their embeddings come from; None: an env of the
         recordings' own id (``recording_env_id``)."""
         if targets not in TARGETS:
             raise ValueError(f"targets must be one of {list(TARGETS)}, got {targets!r}")
+        if layout_mixing and not layout_obs:
+            raise ValueError("layout_mixing=True needs layout_obs=True (it varies the layout the policy sees)")
         labelled = targets == "expert"
         keys = ["robot_obs", "scene_obs"] + (list(IMAGE_KEYS) if obs_mode == "rgb" else []) + (
             ["layout_obs"] if layout_obs else [])
@@ -137,6 +147,7 @@ class DemoDataset:
             embed = language.get_wrapper_attr("embed_instruction")
             self.paraphrases = np.stack([np.stack([embed(group[i % len(group)]) for i in range(width)])
                                          for group in sentences]).astype(np.float32)
+            self.mixed_parts = _parts_to_mix(language, self.task_names, self.obs) if layout_mixing else None
         finally:
             if env is None:
                 language.close()
@@ -150,7 +161,26 @@ class DemoDataset:
         obs["lang"] = self.paraphrases[self.tasks[index], choice]
         if lang_noise:
             obs["lang"] = obs["lang"] + embedding_noise(rng, obs["lang"].shape, lang_noise)
+        if self.mixed_parts is not None:
+            layout = obs["layout_obs"]  # a copy (fancy indexing): the dataset's frames stay as recorded
+            for part, mixed in enumerate(self.mixed_parts.T):
+                rows = np.flatnonzero(mixed[self.tasks[index]])
+                donors = rng.integers(len(self), size=len(rows))
+                layout[rows, 3 * part:3 * part + 3] = self.obs["layout_obs"][donors, 3 * part:3 * part + 3]
         return obs, self.actions[index]
+
+
+def _parts_to_mix(env, task_names: Sequence[str], obs: dict) -> np.ndarray:
+    """(n_tasks, n_parts) bool: which layout parts each task does not depend on (``layout_mixing``)."""
+    try:
+        parts = tuple(env.get_wrapper_attr("layout_parts"))
+        depends = env.get_wrapper_attr("task_layout_parts")
+    except AttributeError:
+        raise ValueError("layout_mixing needs an env that offers layout_parts and task_layout_parts(task)") from None
+    if 3 * len(parts) != obs["layout_obs"].shape[1]:
+        raise ValueError(f"the recordings' layout_obs holds {obs['layout_obs'].shape[1]} numbers, the env reports "
+                         f"{len(parts)} parts {list(parts)} (three each)")
+    return np.array([[part not in depends(task) for part in parts] for task in task_names], bool)
 
 
 def embedding_noise(rng: np.random.Generator, shape: tuple, norm: float) -> np.ndarray:

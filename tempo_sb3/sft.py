@@ -58,6 +58,7 @@ class SFTConfig:
     paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
     targets: str = "executed"  # or "expert": the Markov expert's label at every frame (DAgger), see DemoDataset
     layout_obs: bool | None = None  # the policy sees the recordings' layout_obs: None as they hold it, False never
+    layout_mixing: bool = False  # vary the layout parts a sample's task does not depend on (DemoDataset)
     expert: str = "flow"  # the action expert: "flow" (FLOWER's rectified flow) or "mse" (a regression head)
     standardize_actions: bool = False  # the expert works in per-dimension standardised action units
     mask_padding: bool = False  # a chunk's "hold still" steps past its segment's end are left out of the loss
@@ -96,6 +97,8 @@ class SFTConfig:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and self.minutes > 0):
             raise ValueError(f"minutes must be > 0 (or None: no time limit), got {self.minutes!r}")
+        if self.layout_mixing and self.layout_obs is False:
+            raise ValueError("layout_mixing=True needs the layout in the observation, got layout_obs=False")
         if not self.demos:
             raise ValueError("no demonstration folders given")
 
@@ -211,7 +214,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     if layout and not recorded["layout_obs"]:
         raise ValueError("layout_obs=True: the recordings hold no layout_obs (record with --layout-obs)")
     dataset = DemoDataset(config.demos, config.backbone, config.chunk, config.action_history, config.paraphrases,
-                          targets=config.targets, layout_obs=layout)
+                          targets=config.targets, layout_obs=layout, layout_mixing=config.layout_mixing)
     observation_space, action_space = env_spaces(
         env_id, config.backbone, config.chunk,
         *(dataset.obs[k].shape[1] for k in IMAGE_KEYS) if config.backbone == "rgb" else (64, 64),
