@@ -11,7 +11,8 @@ Two backbones with one interface (``forward(obs) -> (B, n_tokens, token_dim)``, 
   An observation with ``layout_obs`` (where the table's fixed parts stand, the replica's ``layout_obs`` option) has
   it in the state too; ``egocentric=True`` reads every block and part relative to the TCP (a hand 3 cm left of the
   drawer handle looks the same in every layout), and ``film=True`` lets the instruction scale and shift the state
-  MLP's hidden units (FiLM), so that the task conditions the whole state pathway and not one token.
+  MLP's hidden units (FiLM), so that the task conditions the whole state pathway and not one token;
+  ``state_layers=N`` gives the state MLP N hidden layers (1 by default; FiLM modulates the first).
 
 The sentence encoder itself is not part of the backbone: it runs once per instruction (``envs.language``), and the
 embedding arrives in the observation. TEMPO keeps the backbone frozen and in eval mode.
@@ -122,14 +123,17 @@ class StateBackbone(nn.Module):
     """h from (robot_obs, scene_obs, lang): ``state_tokens`` tokens from an MLP on the state, one language token.
     An observation with ``previous_actions`` (``envs.chunk.ActionHistory``) or ``layout_obs`` has them in the MLP's
     input too. ``egocentric``: block positions and the layout's parts relative to the TCP; ``film``: the instruction
-    modulates the MLP's hidden layer (module docstring)."""
+    modulates the MLP's first hidden layer (module docstring); ``state_layers``: hidden layers of ``hidden`` units."""
 
     keys = ("robot_obs", "scene_obs", "lang")
 
     def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, state_tokens: int = 3, hidden: int = 256,
-                 heads: int = 4, layers: int = 1, scene_angles=None, egocentric: bool = False, film: bool = False):
+                 heads: int = 4, layers: int = 1, scene_angles=None, egocentric: bool = False, film: bool = False,
+                 state_layers: int = 1):
         super().__init__()
         _require_keys(observation_space, self.keys, type(self).__name__)
+        if isinstance(state_layers, bool) or not isinstance(state_layers, int) or state_layers < 1:
+            raise ValueError(f"state_layers must be a positive int, got {state_layers!r}")
         self.token_dim, self.n_tokens, self.state_tokens = token_dim, state_tokens + 1, state_tokens
         scene_size = observation_space["scene_obs"].shape[0]
         self.scene_angles = scene_angle_layout(scene_size, scene_angles)
@@ -149,6 +153,8 @@ class StateBackbone(nn.Module):
         in_dim = robot_dim + scene_dim + history_dim + layout_dim
         self.normalizer = Normalizer(in_dim)
         self.state_in = nn.Linear(in_dim, hidden)
+        # the deeper layers (none by default, so that policies saved before the option load as they were)
+        self.state_deep = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(state_layers - 1))
         self.state_out = nn.Linear(hidden, state_tokens * token_dim)
         lang_dim = observation_space["lang"].shape[0]
         self.film_layer = nn.Linear(lang_dim, 2 * hidden) if self.film else None
@@ -177,11 +183,14 @@ class StateBackbone(nn.Module):
         self.normalizer.set(mean, std)
 
     def state_hidden(self, obs: dict) -> th.Tensor:
-        """The state MLP's hidden layer, (B, hidden); with FiLM the instruction scales and shifts every unit."""
+        """The state MLP's last hidden layer, (B, hidden); with FiLM the instruction scales and shifts every unit of
+        the first."""
         hidden = nn.functional.gelu(self.state_in(self.normalizer(self.raw_features(obs))))
         if self.film_layer is not None:
             scale, shift = self.film_layer(obs["lang"]).chunk(2, dim=-1)
             hidden = hidden * (1 + scale) + shift
+        for layer in self.state_deep:
+            hidden = nn.functional.gelu(layer(hidden))
         return hidden
 
     def forward(self, obs: dict) -> th.Tensor:

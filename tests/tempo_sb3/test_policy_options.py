@@ -162,3 +162,22 @@ def test_post_training_refuses_an_env_under_another_action_reference(tmp_path, l
         assert model.get_env().get_attr("action_reference") == ["clamped"]
     finally:
         env.close()
+
+
+def test_a_deeper_state_mlp_saves_loads_and_leaves_the_default_as_it_was(tmp_path, layout_env):
+    th.manual_seed(0)
+    kwargs = {**SMALL, "backbone_kwargs": {**SMALL["backbone_kwargs"], "state_layers": 3, "film": True}}
+    deep = VLAPolicy(layout_env.observation_space, layout_env.action_space, None, **kwargs)
+    assert len(deep.backbone.state_deep) == 2
+    obs = {k: v.numpy() for k, v in _batch(layout_env).items()}
+    before = deep.predict(obs, deterministic=True)[0]
+    deep.save(str(tmp_path / "deep.pt"))
+    np.testing.assert_array_equal(load_model(tmp_path / "deep.pt").predict(obs, deterministic=True)[0], before)
+    # the second and third layers shape the state tokens: their gradients are not zero
+    deep.flow_loss({k: th.as_tensor(v) for k, v in obs.items()}, th.zeros(len(obs["robot_obs"]), 10, 7)).backward()
+    assert all(layer.weight.grad.abs().sum() > 0 for layer in deep.backbone.state_deep)
+    plain = VLAPolicy(layout_env.observation_space, layout_env.action_space, None, **SMALL)
+    assert not any("state_deep" in key for key in plain.state_dict())  # policies saved before the option still load
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="state_layers"):
+            StateBackbone(layout_env.observation_space, state_layers=bad)
