@@ -29,7 +29,8 @@ class ChainJournal:
             self._append(self.path, {"settings": self.settings}, mode="w")
 
     def _read(self) -> None:
-        lines = self.path.read_text().splitlines()
+        text = self.path.read_text()
+        lines = text.splitlines()
         try:
             header = json.loads(lines[0]) if lines else {}
         except json.JSONDecodeError:
@@ -44,7 +45,7 @@ class ChainJournal:
                 continue  # torn by a kill while it was written: that chain runs again
             result.tasks = tuple(result.tasks)
             self.finished[int(result.chain_id)] = result
-        if not self.path.read_text().endswith("\n"):  # drop the torn tail, so that new lines start whole
+        if not text.endswith("\n"):  # drop the torn tail, so that new lines start whole
             records = [{"settings": self.settings}, *map(dataclasses.asdict, self.finished.values())]
             atomic_write_bytes(self.path, "".join(json.dumps(r) + "\n" for r in records).encode())
 
