@@ -9,7 +9,7 @@
 #   bash experiments/markov_base.sh seed1      # the base's SFT again with seed 1, evaluation
 #   bash experiments/markov_base.sh dagger40k  # a DAgger round driven by the 40k-step base; from its checkpoint to
 #                                              # 70k steps with and without the round's frames, on validation chains
-#   bash experiments/markov_base.sh report70k  # the one of those two the validation chains chose, on CALVIN's chains
+#   bash experiments/markov_base.sh report NAME  # a run the validation chains chose, once on CALVIN's chains
 #   bash experiments/markov_base.sh more       # 480 more ABC episodes (4x the frames); from the 40k checkpoint to
 #                                              # 70k steps on all of them, against the 70k control, validation chains
 #   bash experiments/markov_base.sh fitmore    # markov_fit on 80 and on 560 ABC episodes, scored held out and on its own
@@ -123,7 +123,7 @@ dagger40k() {  # the 40k-step base drives half the segments whole, the expert la
   validate $RUNS/sft/markov_abc_70k sft_markov_abc_70k
 }
 
-report70k() {  # report70k NAME: the run the validation chains chose, once on CALVIN's 1000 chains
+report() {  # report NAME: the run the validation chains chose, once on CALVIN's 1000 chains
   done_or $R/eval_$1_D_1000.json || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D \
     --n-chains 1000 --workers 2 --no-progress --json $R/eval_$1_D_1000.json
 }
