@@ -16,6 +16,7 @@
 #                                              # frames
 #   bash experiments/markov_base.sh mixing     # from the 560-episode run's 70k checkpoint, 30k more steps with
 #                                              # layout mixing and without it, on validation chains
+#   bash experiments/markov_base.sh layoutcode NAME...  # experiments/layout_code.py for each run, validation chains
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -155,6 +156,14 @@ mixing() {  # the layout as a scene code: vary the parts a task does not depend 
     [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps 100000 \
       $([ $variant = mixing ] && echo --layout-mixing)
     validate $run sft_markov_abc_more_100k_$variant
+  done
+}
+
+layoutcode() {  # layoutcode NAME...: does the run read the scene off the layout? (experiments/layout_code.py)
+  for name in "$@"; do
+    local out=$R/layout_code_${name}_D_200.json
+    done_or $out || $PY experiments/layout_code.py --model $RUNS/sft/${name#sft_}/policy.pt --scene D \
+      --validation-seed 0 --n-chains 200 --workers 2 --no-progress --json $out
   done
 }
 
