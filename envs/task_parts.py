@@ -31,7 +31,8 @@ TASK_LAYOUT_PARTS.update({task: _BLOCK_PARTS for task in CALVIN_TASKS if task no
 
 
 def task_layout_parts(task: str) -> tuple[str, ...]:
-    """The layout parts ``task``'s skill depends on (a subset of ``LAYOUT_PARTS``, in its order)."""
+    """The layout parts ``task``'s skill depends on (a subset of ``LAYOUT_PARTS``, in its order, as the table holds
+    them)."""
     if task not in TASK_LAYOUT_PARTS:
         raise ValueError(f"unknown CALVIN task {task!r}; expected one of {list(CALVIN_TASKS)}")
-    return tuple(part for part in LAYOUT_PARTS if part in TASK_LAYOUT_PARTS[task])
+    return TASK_LAYOUT_PARTS[task]

@@ -180,7 +180,8 @@ def _parts_to_mix(env, task_names: Sequence[str], obs: dict) -> np.ndarray:
     if 3 * len(parts) != obs["layout_obs"].shape[1]:
         raise ValueError(f"the recordings' layout_obs holds {obs['layout_obs'].shape[1]} numbers, the env reports "
                          f"{len(parts)} parts {list(parts)} (three each)")
-    return np.array([[part not in depends(task) for part in parts] for task in task_names], bool)
+    used = [set(depends(task)) for task in task_names]
+    return np.array([[part not in own for part in parts] for own in used], bool)
 
 
 def embedding_noise(rng: np.random.Generator, shape: tuple, norm: float) -> np.ndarray:

@@ -97,8 +97,6 @@ class SFTConfig:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and self.minutes > 0):
             raise ValueError(f"minutes must be > 0 (or None: no time limit), got {self.minutes!r}")
-        if self.layout_mixing and self.layout_obs is False:
-            raise ValueError("layout_mixing=True needs the layout in the observation, got layout_obs=False")
         if not self.demos:
             raise ValueError("no demonstration folders given")
 
