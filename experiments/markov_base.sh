@@ -17,6 +17,8 @@
 #   bash experiments/markov_base.sh mixing     # from the 560-episode run's 70k checkpoint, 30k more steps with
 #                                              # layout mixing and without it, on validation chains
 #   bash experiments/markov_base.sh layoutcode NAME...  # experiments/layout_code.py for each run, validation chains
+#   bash experiments/markov_base.sh fast SEED  # from scratch in one stretch: the 560 episodes, layout mixing from the
+#                                              # first step, 45k steps with a cosine decay (<= 60 min), validation chains
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -165,6 +167,15 @@ layoutcode() {  # layoutcode NAME...: does the run read the scene off the layout
     done_or $out || $PY experiments/layout_code.py --model $RUNS/sft/${name#sft_}/policy.pt --scene D \
       --validation-seed 0 --n-chains 200 --workers 2 --no-progress --json $out
   done
+}
+
+fast() {  # fast SEED: the base's data and layout mixing in one run from scratch that fits SFT's 60 minutes; the
+  # 100k-step base took three stretches and about 2 h 17 min. A constant rate had not converged at 70k steps on these
+  # episodes, so the rate decays (cosine) to end the budget converged.
+  local run=$RUNS/sft/markov_abc_fast_s$1
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
+    $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1
+  validate $run sft_markov_abc_fast_s$1
 }
 
 dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains
