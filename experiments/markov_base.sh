@@ -19,6 +19,7 @@
 #   bash experiments/markov_base.sh layoutcode NAME...  # experiments/layout_code.py for each run, validation chains
 #   bash experiments/markov_base.sh fast SEED  # from scratch in one stretch: the 560 episodes, layout mixing from the
 #                                              # first step, 45k steps with a cosine decay (<= 60 min), validation chains
+#   bash experiments/markov_base.sh wording NAME  # the validation chains again with the training wording: the gap
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
@@ -176,6 +177,12 @@ fast() {  # fast SEED: the base's data and layout mixing in one run from scratch
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
     $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1
   validate $run sft_markov_abc_fast_s$1
+}
+
+wording() {  # wording NAME: the held-out wording's cost, the same validation chains with a training instruction
+  local out=$R/val_$1_D_200_train_wording.json
+  done_or $out || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D --validation-seed 0 \
+    --n-chains 200 --instructions train --workers 2 --no-progress --json $out
 }
 
 dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains
