@@ -19,6 +19,8 @@
 #   bash experiments/markov_base.sh layoutcode NAME...  # experiments/layout_code.py for each run, validation chains
 #   bash experiments/markov_base.sh fast SEED  # from scratch in one stretch: the 560 episodes, layout mixing from the
 #                                              # first step, 45k steps with a cosine decay (<= 60 min), validation chains
+#   bash experiments/markov_base.sh staged SEED  # the committed base's three stretches (longer, more, mixing) again
+#                                              # with SFT seed SEED, validation chains
 #   bash experiments/markov_base.sh wording NAME  # the validation chains again with the training wording: the gap
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
@@ -177,6 +179,21 @@ fast() {  # fast SEED: the base's data and layout mixing in one run from scratch
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
     $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1
   validate $run sft_markov_abc_fast_s$1
+}
+
+staged() {  # staged SEED: the committed base (SFT seed 0) made again with another seed, stretch by stretch as it was:
+  # 40k steps on the first 160 episodes, then to 70k on all 560, then to 100k with --layout-mixing
+  local first=$RUNS/sft/markov_abc_40k_s$1 second=$RUNS/sft/markov_abc_more_70k_s$1
+  local third=$RUNS/sft/markov_abc_more_100k_mixing_s$1
+  local all="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  [ -e $first/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 --out $first \
+    "${SFT[@]}" --steps 40000 --seed $1
+  resume_from $second $first
+  [ -e $second/policy.pt ] || $PY train.py --algo sft --demos $all --out $second "${SFT[@]}" --steps 70000 --seed $1
+  resume_from $third $second
+  [ -e $third/policy.pt ] || $PY train.py --algo sft --demos $all --out $third "${SFT[@]}" --steps 100000 \
+    --layout-mixing --seed $1
+  validate $third sft_markov_abc_more_100k_mixing_s$1
 }
 
 wording() {  # wording NAME: the held-out wording's cost, the same validation chains with a training instruction
