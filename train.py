@@ -1,10 +1,12 @@
 #!/usr/bin/env python
 """Train on the CALVIN replica: SFT of a VLAPolicy from demonstrations, then TEMPO or FlowerRL post-training.
 
-    python -m envs.demos --scenes A B C --episodes 250 --out data/play_abc           # record demonstrations
-    python train.py --algo sft --demos data/play_abc --backbone state --out runs/sft_state_abc --minutes 30
+    python -m envs.demos --scenes A B C --episodes 80 --out data/markov_abc --expert markov \\
+        --action-reference clamped --layout-obs                                    # record demonstrations
+    python train.py --algo sft --demos data/markov_abc --backbone state --targets expert --layout-mixing \\
+        --out runs/sft/markov_abc --minutes 30
     python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml \\
-        --pretrained runs/sft_state_abc/policy.pt --seed 0 --tensorboard-log runs/tb
+        --pretrained runs/sft/markov_abc/policy.pt --seed 0 --tensorboard-log runs/tb  # (default: the committed base)
     python evaluate.py --model logs/tempo/CalvinReplica-D-v0_1/CalvinReplica-D-v0.zip --n-chains 1000 --workers 2
 
 SFT: rerunning the same command resumes from the run's checkpoint. TEMPO / FlowerRL run through rl-zoo3's
@@ -34,9 +36,9 @@ ZOO_KEYS = frozenset({"n_timesteps", "policy", "n_envs", "normalize", "frame_sta
 
 
 def rl_algorithms() -> dict:
-    from tempo_sb3 import TEMPO, FlowerRL
+    from tempo_sb3.zoo import algorithms
 
-    return {"tempo": TEMPO, "flower_rl": FlowerRL}
+    return algorithms()
 
 
 def check_config(path: Path, env_id: str, algo: str) -> dict:
@@ -172,12 +174,12 @@ def resumable_zoo(args, manager_class):
 
 def run_zoo(args) -> int:
     """Register TEMPO / FlowerRL with rl-zoo3 and hand the run to its experiment manager."""
-    import rl_zoo3
     import rl_zoo3.exp_manager
     import rl_zoo3.train
 
-    rl_zoo3.ALGOS.update(rl_algorithms())
-    rl_zoo3.train.ALGOS = rl_zoo3.exp_manager.ALGOS = rl_zoo3.ALGOS
+    from tempo_sb3.zoo import register
+
+    register()  # TEMPO and FlowerRL into rl_zoo3.ALGOS, the table rl_zoo3.train and its experiment manager read
     rl_zoo3.exp_manager.get_latest_run_id = reserve_run_id  # its only use: naming this run's folder
     found, manager = None, rl_zoo3.exp_manager.ExperimentManager
     methods = {name: getattr(manager, name) for name in ("create_callbacks", "learn", "save_trained_model")}

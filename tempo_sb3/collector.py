@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import io
 import os
+import warnings
 from pathlib import Path
 from typing import ClassVar
 
@@ -79,6 +80,10 @@ class LatentCollector(OffPolicyAlgorithm):
         self._pretrained_state = None
         if pretrained is not None:
             policy_kwargs, self._pretrained_state = _pretrained_parts(pretrained, policy_kwargs, env)
+        elif _init_setup_model:  # (``load`` builds the model without it, then reads the saved weights)
+            warnings.warn(f"{type(self).__name__} without pretrained= post-trains a randomly initialised VLAPolicy; "
+                          f"pass the SFT policy to start from (the committed base: "
+                          f"pretrained='checkpoints/sft_markov_abc_mixing/policy.pt')", UserWarning, stacklevel=3)
         super().__init__(policy, env, learning_rate=critic_lr, buffer_size=buffer_size,
                          learning_starts=learning_starts, batch_size=batch_size, tau=tau, gamma=gamma,
                          train_freq=train_freq, gradient_steps=gradient_steps, n_steps=positive_int("n_steps", n_steps),

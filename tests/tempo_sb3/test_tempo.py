@@ -339,3 +339,16 @@ def test_pretrained_policy_for_other_observations_is_refused(tmp_path):
             policy_aliases = {"MultiInputPolicy": MultiInputPolicy}
 
         NoParts("MultiInputPolicy", make_env())
+
+
+@pytest.mark.parametrize("algo", [TEMPO, FlowerRL])
+def test_post_training_without_a_pretrained_policy_warns_and_a_loaded_model_does_not(algo, pretrained, tmp_path):
+    import warnings
+
+    with pytest.warns(UserWarning, match="without pretrained= post-trains a randomly initialised VLAPolicy"):
+        algo("VLAPolicy", make_env(), policy_kwargs=SMALL_POLICY, **FAST)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model = algo("VLAPolicy", make_env(), pretrained=pretrained, **FAST)
+        model.save(tmp_path / "model.zip")
+        algo.load(tmp_path / "model.zip", env=make_env())
