@@ -6,7 +6,7 @@ SFT against TEMPO under CALVIN's protocol (what ``make demo`` runs).
     python demo.py --timesteps 3000 --n-chains 200 --seed 1 --out runs/demo_long
 
 Stages (each prints its own progress):
-1. evaluate the SFT policy (``--sft``, default ``checkpoints/sft_state_abc_dagger/policy.pt``) on the first
+1. evaluate the SFT policy (``--sft``, default ``checkpoints/sft_markov_abc_mixing/policy.pt``) on the first
    ``--n-chains`` evaluation chains of scene D;
 2. post-train it with TEMPO (``zoo_configs/tempo.yml``'s entry for CalvinReplica-D-v0, with the short-run settings
    of ``DEMO_SETTINGS``) for ``--timesteps`` chunks and save ``OUT/tempo.zip`` (TensorBoard in ``OUT/tb``);
@@ -38,10 +38,10 @@ from train import ZOO_KEYS, check_config
 
 ROOT = Path(__file__).resolve().parent
 ENV_ID = "CalvinReplica-D-v0"
-DEFAULT_SFT = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
+DEFAULT_SFT = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
 # A short run must let the actors move within it: fewer collection steps before learning and a shorter critic
 # warm-up than the full recipe's, and a smaller batch (each update runs the flow expert's Euler steps). Measured
-# (README): with bc_q_floor 1e-6 the 1000-chunk run fell from Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the
+# (README, from the former base at 0.29): with bc_q_floor 1e-6 the 1000-chunk run fell from Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the
 # default floor 1.0 it ends at 0.23.
 DEMO_SETTINGS = dict(learning_starts=200, actor_warmup_steps=600, batch_size=64)
 
@@ -75,8 +75,8 @@ def evaluate_model(path: Path, n_chains: int, workers: int, seed: int) -> dict:
 
     policy = load_model(path)
     settings = env_settings(policy)
-    env_factory = functools.partial(make_env, "D", settings["obs_mode"], settings["action_chunk"],
-                                    settings.get("resolutions"), "eval", settings.get("action_history", 0))
+    env_factory = functools.partial(make_env, "D", settings.pop("obs_mode"), settings.pop("action_chunk"),
+                                    settings.pop("resolutions", None), "eval", **settings)
     policy_factory = functools.partial(make_policy, "model", seed, model=policy)  # pickles to workers (~1 MB)
     return summarize(run_chains_parallel(env_factory, policy_factory, range(n_chains), workers=workers))
 

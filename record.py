@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """Record demonstrations on the CALVIN replica: ``python -m envs.demos`` plus policy-driven ("DAgger") play data.
 
-    python record.py --scenes A B C --episodes 60 --out data/play_abc_tcp_dagger_s21 --seed 21 \\
-        --perturb-policy checkpoints/sft_state_abc_dagger/policy.pt
+    python record.py --scenes A B C --episodes 60 --out data/markov_abc_dagger --seed 21 --dagger \\
+        --perturb-policy checkpoints/sft_markov_abc_mixing/policy.pt --expert markov --action-reference clamped \\
+        --layout-obs
     python record.py --scenes D --episodes 100 --out data/play_d --seed 1          # = python -m envs.demos ...
 
 The options are the recorder's (``python -m envs.demos --help`` describes the recording); this tool only adds the

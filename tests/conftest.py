@@ -19,7 +19,8 @@ from envs.scene import BLOCK_Z, SLIDER_BLOCK_Z
 from envs.scene_configs import BLOCKS
 
 EP_LEN = 360  # CALVIN's control steps per subtask
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ROOT / "experiments"
 
 
 def load_experiment(name: str):
@@ -50,16 +51,22 @@ def recording(tmp_path_factory):
 
 @pytest.fixture()
 def tiny_sft_policy(tmp_path):
-    """A saved, untrained VLAPolicy for the state chunk env, small enough for end-to-end runs in seconds."""
+    """A saved, untrained VLAPolicy for scene D's chunk env as ``zoo_configs/tempo.yml`` makes it (the committed
+    base's env: its observations and action reference), small enough for end-to-end runs in seconds."""
     import gymnasium as gym
     import torch as th
+    import yaml
 
     from tempo_sb3 import VLAPolicy
 
-    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10)
+    env_kwargs = yaml.safe_load((ROOT / "zoo_configs" / "tempo.yml").read_text())["CalvinReplica-D-v0"]["env_kwargs"]
+    env = gym.make("CalvinReplica-D-v0", **env_kwargs)
     th.manual_seed(0)
+    reference = env_kwargs.get("action_reference", "target")
     policy = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
-                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+                       backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8),
+                       env_options={"action_reference": reference} if reference != "target" else None)
+    env.close()
     policy.save(str(tmp_path / "sft.pt"))
     return tmp_path / "sft.pt"
 

@@ -2,8 +2,9 @@
 CalvinReplica-D-v0:
   n_timesteps: 4000
   policy: 'VLAPolicy'
-  env_kwargs: {obs_mode: state, action_chunk: 10}
-  pretrained: 'checkpoints/sft_state_abc_dagger/policy.pt'
+  # the base's env: relative actions added to the clamped target, and the layout a perception module would report
+  env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
+  pretrained: 'checkpoints/sft_markov_abc_mixing/policy.pt'
   update_ratio: '5:1'
   update_expert: false
   buffer_size: 100000

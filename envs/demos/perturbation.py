@@ -66,6 +66,14 @@ class PolicyDriver:
         self.whole_segment = bool(whole_segment)  # DAgger: the policy drives the whole segment, the expert labels
         self.keys = list(policy.observation_space.spaces)
 
+    def check_reference(self, action_reference: str) -> None:
+        """A policy trained under one relative-action reference (a VLAPolicy's ``env_options``) means other motions
+        under another: refused before anything is recorded."""
+        wanted = (getattr(self.policy, "env_options", None) or {}).get("action_reference", "target")
+        if wanted != action_reference:
+            raise ValueError(f"the perturbing policy was trained under action_reference={wanted!r}; this recording "
+                             f"uses {action_reference!r} (record with --action-reference {wanted})")
+
     def check(self, observation_space) -> None:
         ours = observation_space.spaces
         wrong = {k: s.shape for k, s in self.policy.observation_space.spaces.items()

@@ -149,6 +149,7 @@ def record(out, scenes: Sequence[str] = ("D",), episodes: int | None = None, see
             raise ValueError("perturb_policy needs load_policy (path -> policy): the benchmark loads no policy "
                              "itself; record with `python record.py --perturb-policy ...`, which passes one")
         driver = PolicyDriver(load_policy(perturb_policy), perturb_probability, perturb_prelude, whole_segment=dagger)
+        driver.check_reference(action_reference)
         digest = hashlib.sha256(Path(perturb_policy).read_bytes()).hexdigest()[:16]
         config["perturb_policy"] = dict(sha256=digest, probability=float(perturb_probability),
                                         **({} if perturb_prelude else {"prelude": False}))

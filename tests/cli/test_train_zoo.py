@@ -50,14 +50,32 @@ def test_rl_zoo3_reads_every_config(path, env_id, train_module, recording, tmp_p
         kwargs["demonstrations"] = str(recording)
     cls = train_module.rl_algorithms()[algo]
     env = gym.make(env_id, **hyperparams["env_kwargs"])
+    reference = hyperparams["env_kwargs"].get("action_reference", "target")  # what the config's base was trained under
     small = VLAPolicy(env.observation_space, env.action_space, None, latent_dim=8,
-                      backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8))
+                      backbone_kwargs=dict(token_dim=8, hidden=16, state_tokens=1), expert_kwargs=dict(width=8),
+                      env_options={"action_reference": reference} if reference != "target" else None)
     pretrained = tmp_path / "policy.pt"
     small.save(str(pretrained))
     model = cls("VLAPolicy", env, **{**kwargs, "pretrained": str(pretrained), "buffer_size": 100})
     assert model.recipe == hyperparams.get("recipe", "default")
     if "update_ratio" in kwargs:
         assert str(model.frequencies["rho"]) == kwargs["update_ratio"].replace(":1", "")
+
+
+@pytest.mark.parametrize("path,env_id", ENTRIES, ids=[f"{p.stem}-{e}" for p, e in ENTRIES])
+def test_every_config_starts_from_a_committed_base_made_for_its_env(path, env_id, train_module):
+    """The config's ``pretrained`` is in the tree and was trained for the env its ``env_kwargs`` make: the same
+    observations and the same action reference (the constructor refuses either mismatch)."""
+    algo = "flower_rl" if path.stem.startswith("flower_rl") else "tempo"
+    config = train_module.check_config(path, env_id, algo)
+    pretrained = ROOT / config["pretrained"]
+    assert pretrained.is_file(), f"{path.name}: {config['pretrained']} is not in the tree"
+    env = gym.make(env_id, **config["env_kwargs"])
+    model = train_module.rl_algorithms()[algo]("VLAPolicy", env, pretrained=str(pretrained), buffer_size=100,
+                                               learning_starts=10)
+    if env_id.startswith("CalvinReplica"):  # (the real-robot replicas have one action reference)
+        assert model.policy.env_options.get("action_reference", "target") == env.get_wrapper_attr("action_reference")
+    env.close()
 
 
 def test_unknown_config_keys_are_refused(train_module, tmp_path, capsys):

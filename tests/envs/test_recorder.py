@@ -127,8 +127,13 @@ def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
 
     from tempo_sb3.policies import load_model
 
-    policy_path = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
-    driven_by = dict(perturb_policy=policy_path, load_policy=load_model)
+    policy_path = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
+    with pytest.raises(ValueError, match="trained under action_reference='clamped'; this recording uses 'target'"):
+        demos.record(tmp_path / "run", ["D"], episodes=1, perturb_policy=policy_path, load_policy=load_model, **SMALL)
+    assert not (tmp_path / "run" / demos.MANIFEST).exists()
+    # the committed base's env: its observations (the layout) and its action reference, with the expert it learnt
+    driven_by = dict(perturb_policy=policy_path, load_policy=load_model, action_reference="clamped", layout_obs=True,
+                     expert="markov")
     manifest = demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_probability=1.0,
                             **driven_by, **SMALL)
     assert manifest["config"]["perturb_policy"] == dict(
@@ -137,8 +142,11 @@ def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
     assert segments and all(seg["success"] for seg in segments)
     for seg in segments:  # the policy's steps come first, then the expert's, which are SFT targets
         flagged = seg["perturbed"]
-        driven = int(np.argmin(flagged))
-        assert demos.POLICY_STEPS[0] <= driven <= demos.POLICY_STEPS[1] and not flagged[driven:].any()
+        driven = int(flagged.sum())
+        assert flagged[:driven].all() and not flagged[driven:].any()
+        # the base may finish a short subtask itself before its 10-60 steps are up
+        assert demos.POLICY_STEPS[0] <= driven <= demos.POLICY_STEPS[1] or driven == len(flagged) < demos.POLICY_STEPS[1]
+    assert any(seg["perturbed"].sum() < len(seg["perturbed"]) for seg in segments)  # the expert took over somewhere
     with pytest.raises(ValueError, match="another config.*perturb_policy"):
         demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_probability=0.5, **driven_by,
                      **SMALL)
@@ -223,7 +231,7 @@ def test_bad_arguments_give_one_clear_error(argv, message, tmp_path, capsys):
 
 def test_perturb_policy_needs_record_py(tmp_path, capsys, monkeypatch):
     # python -m envs.demos has no policy loader: --perturb-policy is a usage error pointing at record.py ...
-    policy_path = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
+    policy_path = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
     argv = ["--episodes", "1", "--out", str(tmp_path / "out"), "--perturb-policy", str(policy_path)]
     with pytest.raises(SystemExit) as exit_info:
         demos.parse_args(argv)

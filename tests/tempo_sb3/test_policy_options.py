@@ -139,8 +139,8 @@ def test_unknown_expert_name_is_a_clear_error(layout_env):
 
 
 def test_a_policy_saved_before_the_film_option_loads_with_its_weights():
-    """The committed base was saved with the state MLP as ``state_mlp.0`` / ``state_mlp.2``."""
-    path = ROOT / "checkpoints" / "sft_state_abc_dagger" / "policy.pt"
+    """The committed real-robot bases were saved with the state MLP as ``state_mlp.0`` / ``state_mlp.2``."""
+    path = ROOT / "checkpoints" / "sft_state_blockslide" / "policy.pt"
     saved = th.load(path, weights_only=False)["state_dict"]
     policy = load_model(path)
     assert th.equal(policy.backbone.state_in.weight, saved["backbone.state_mlp.0.weight"])
