@@ -1,8 +1,11 @@
-"""TEMPO and FlowerRL in rl-zoo3: ``register()`` adds them to rl-zoo3's algorithm table (and the replica's env ids to
-Gymnasium's), and ``python -m tempo_sb3.zoo SCRIPT ARGS...`` runs one of rl-zoo3's own scripts after registering:
+"""TEMPO and FlowerRL in rl-zoo3: ``register()`` adds them to rl-zoo3's algorithm table, and ``python -m
+tempo_sb3.zoo SCRIPT ARGS...`` runs one of rl-zoo3's own scripts after registering. The library knows no benchmark:
+rl-zoo3's ``--gym-packages envs`` registers the CALVIN replica's env ids, as for any other env package.
 
-    python -m tempo_sb3.zoo train --algo tempo --env CalvinReplica-D-v0 -conf zoo_configs/tempo.yml -n 4000
-    python -m tempo_sb3.zoo enjoy --algo tempo --env CalvinReplica-D-v0 -f logs --exp-id 1 -n 200 --no-render
+    python -m tempo_sb3.zoo train --algo tempo --env CalvinReplica-D-v0 --gym-packages envs \
+        -conf zoo_configs/tempo.yml -n 4000
+    python -m tempo_sb3.zoo enjoy --algo tempo --env CalvinReplica-D-v0 --gym-packages envs -f logs --exp-id 1 \
+        -n 200 --no-render
     python -m tempo_sb3.zoo plot_train --algo tempo --env CalvinReplica-D-v0 -f logs
 
 rl-zoo3's scripts fix their ``--algo`` choices from its table when they parse their arguments, so the table must
@@ -30,11 +33,9 @@ def algorithms() -> dict:
 
 
 def register() -> None:
-    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read) and
-    register the CALVIN and real-robot replicas' env ids. Calling it again changes nothing."""
+    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read).
+    Calling it again changes nothing."""
     import rl_zoo3
-
-    import envs  # noqa: F401  (registers the env ids)
 
     rl_zoo3.ALGOS.update(algorithms())
 

@@ -68,8 +68,12 @@ class PolicyDriver:
 
     def check_reference(self, action_reference: str) -> None:
         """A policy trained under one relative-action reference (a VLAPolicy's ``env_options``) means other motions
-        under another: refused before anything is recorded."""
-        wanted = (getattr(self.policy, "env_options", None) or {}).get("action_reference", "target")
+        under another: refused before anything is recorded. A policy that declares no ``env_options`` (not a
+        VLAPolicy) is taken as it is."""
+        options = getattr(self.policy, "env_options", None)
+        if options is None:
+            return
+        wanted = options.get("action_reference", "target")
         if wanted != action_reference:
             raise ValueError(f"the perturbing policy was trained under action_reference={wanted!r}; this recording "
                              f"uses {action_reference!r} (record with --action-reference {wanted})")

@@ -32,7 +32,8 @@ def _zoo(*args, cwd) -> subprocess.CompletedProcess:
 
 def test_rl_zoo3_train_then_enjoy_run_tempo(tiny_sft_policy, tmp_path):
     logs = tmp_path / "logs"
-    trained = _zoo("train", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "-conf", ROOT / "zoo_configs" / "tempo.yml",
+    trained = _zoo("train", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "--gym-packages", "envs",
+                   "-conf", ROOT / "zoo_configs" / "tempo.yml",
                    "-n", 20, "-f", logs, "--seed", 2, "--eval-freq", -1, "--hyperparams",
                    f"pretrained:{str(tiny_sft_policy)!r}", "learning_starts:10", "batch_size:8", "buffer_size:200",
                    cwd=tmp_path)
@@ -42,7 +43,8 @@ def test_rl_zoo3_train_then_enjoy_run_tempo(tiny_sft_policy, tmp_path):
     from tempo_sb3 import TEMPO
 
     assert TEMPO.load(model).num_timesteps == 20
-    played = _zoo("enjoy", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "-f", logs, "--exp-id", 1, "-n", 3,
+    played = _zoo("enjoy", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "--gym-packages", "envs", "-f", logs,
+                  "--exp-id", 1, "-n", 3,
                   "--no-render", "--deterministic", cwd=tmp_path)
     assert played.returncode == 0, played.stderr[-3000:]
 
