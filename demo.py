@@ -41,8 +41,8 @@ ENV_ID = "CalvinReplica-D-v0"
 DEFAULT_SFT = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
 # A short run must let the actors move within it: fewer collection steps before learning and a shorter critic
 # warm-up than the full recipe's, and a smaller batch (each update runs the flow expert's Euler steps). Measured
-# (README, from the former base at 0.29): with bc_q_floor 1e-6 the 1000-chunk run fell from Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the
-# default floor 1.0 it ends at 0.23.
+# from the first base (docs/results.md, "make demo timings"): with bc_q_floor 1e-6 the 1000-chunk run fell from
+# Avg. Len. 0.24 to 0.02 (warm-up 300 or 600); with the default floor 1.0 it ends at 0.23.
 DEMO_SETTINGS = dict(learning_starts=200, actor_warmup_steps=600, batch_size=64)
 
 

@@ -145,7 +145,8 @@ def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
         driven = int(flagged.sum())
         assert flagged[:driven].all() and not flagged[driven:].any()
         # the base may finish a short subtask itself before its 10-60 steps are up
-        assert demos.POLICY_STEPS[0] <= driven <= demos.POLICY_STEPS[1] or driven == len(flagged) < demos.POLICY_STEPS[1]
+        low, high = demos.POLICY_STEPS
+        assert low <= driven <= high or driven == len(flagged) < high
     assert any(seg["perturbed"].sum() < len(seg["perturbed"]) for seg in segments)  # the expert took over somewhere
     with pytest.raises(ValueError, match="another config.*perturb_policy"):
         demos.record(tmp_path / "run", ["D"], episodes=1, seed=4, noise=0.0, perturb_probability=0.5, **driven_by,
