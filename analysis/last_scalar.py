@@ -1,9 +1,11 @@
 #!/usr/bin/env python
 """The last logged value of a TensorBoard scalar, one row per run, as a table.
 
-The README's latent-drift columns are the value of `semantic/latent_drift` at the end of each post-training run:
+The README's latent-drift columns are the value of `train/semantic/latent_drift` at the end of each post-training
+run (runs logged before 2026-12-24 have their loops' tags without the `train/` prefix: pass `--tag
+semantic/latent_drift` for them):
 
-    python analysis/last_scalar.py runs/post_training/default_s*/tb_* --tag semantic/latent_drift
+    python analysis/last_scalar.py runs/post_training/default_s*/tb_* --tag train/semantic/latent_drift
 
 Each path is searched recursively for event files; every directory holding one is a run.
 """
@@ -44,7 +46,7 @@ def last_value(run_dir: Path, tag: str) -> tuple[int, float] | None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("paths", nargs="+", type=Path, help="TensorBoard log folders (searched recursively)")
-    parser.add_argument("--tag", default="semantic/latent_drift", help="the scalar's tag")
+    parser.add_argument("--tag", default="train/semantic/latent_drift", help="the scalar's tag")
     args = parser.parse_args(argv)
     try:
         runs = run_directories(args.paths)

@@ -241,7 +241,7 @@ class LatentCollector(OffPolicyAlgorithm):
                 for _ in range(count):
                     batch = self._sample(name, batch_size)
                     for key, value in self.loops[name].update(batch).items():
-                        stats.setdefault(f"{name}/{key}", []).append(value)
+                        stats.setdefault(f"train/{name}/{key}", []).append(value)
             self._n_updates += 1
         self._record(stats)
 
@@ -251,10 +251,10 @@ class LatentCollector(OffPolicyAlgorithm):
                 self.logger.record(key, float(np.mean(values)))
         drift = self.latent_drift()
         if drift is not None:
-            self.logger.record("semantic/latent_drift", drift)
+            self.logger.record("train/semantic/latent_drift", drift)
         for name, loop in self.loops.items():
-            self.logger.record(f"{name}/critic_updates", int(loop.critic_updates))
-            self.logger.record(f"{name}/actor_updates", int(loop.actor_updates))
+            self.logger.record(f"train/{name}/critic_updates", int(loop.critic_updates))
+            self.logger.record(f"train/{name}/actor_updates", int(loop.actor_updates))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
     def latent_drift(self) -> float | None:

@@ -120,9 +120,11 @@ class TEMPO(LatentCollector):
         then give rho = f_a / f_s."""
         return (("semantic", self.n_semantic_updates), ("action", self.n_action_updates))
 
-    def _record(self, stats: dict[str, list]) -> None:
-        super()._record(stats)
-        self.logger.record("rho", float(self.frequencies["rho"]))
+    def _setup_learn(self, *args, **kwargs):
+        result = super()._setup_learn(*args, **kwargs)
+        # rho is fixed for a run: logged once per learn() (with the first dump), not as a flat line every round
+        self.logger.record("train/rho", float(self.frequencies["rho"]))
+        return result
 
     def learn(self, total_timesteps: int, callback=None, log_interval: int = 4, tb_log_name: str = "TEMPO",
               reset_num_timesteps: bool = True, progress_bar: bool = False):

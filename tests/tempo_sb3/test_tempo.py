@@ -352,3 +352,20 @@ def test_post_training_without_a_pretrained_policy_warns_and_a_loaded_model_does
         model = algo("VLAPolicy", make_env(), pretrained=pretrained, **FAST)
         model.save(tmp_path / "model.zip")
         algo.load(tmp_path / "model.zip", env=make_env())
+
+
+def test_loop_scalars_are_logged_under_train_and_rho_once_per_learn(pretrained, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = TEMPO("VLAPolicy", make_env(), pretrained=pretrained, **FAST)
+    model.set_logger(configure(str(tmp_path), ["tensorboard"]))
+    model.learn(40, log_interval=1)
+    model.logger.dump(model.num_timesteps)
+    accumulator = EventAccumulator(str(tmp_path), size_guidance={"scalars": 0})
+    accumulator.Reload()
+    tags = set(accumulator.Tags()["scalars"])
+    loops = {tag for tag in tags if tag.split("/")[0] in ("semantic", "action", "joint", "rho")}
+    assert loops == set(), f"loop scalars outside train/: {sorted(loops)}"
+    for name in ("semantic", "action"):
+        assert {f"train/{name}/critic_loss", f"train/{name}/critic_updates"} <= tags
+    assert len(accumulator.Scalars("train/rho")) == 1 and accumulator.Scalars("train/rho")[0].value == 5.0
