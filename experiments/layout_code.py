@@ -23,14 +23,12 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import envs  # noqa: E402,F401
-from envs.evaluation import comparison_table, env_settings, per_task_table, run_chains_parallel, summarize  # noqa: E402
-from envs.files import atomic_write_json  # noqa: E402
-from envs.scene import LAYOUT_PARTS  # noqa: E402
-from envs.task_parts import task_layout_parts  # noqa: E402
-from evaluate import make_env, make_policy  # noqa: E402
+import envs  # noqa: F401
+from envs.evaluation import comparison_table, env_settings, per_task_table, run_chains_parallel, summarize
+from envs.files import atomic_write_json
+from envs.scene import LAYOUT_PARTS
+from envs.task_parts import task_layout_parts
+from tempo_cli.evaluate import make_env, make_policy
 
 
 def resting_layout(scene: str) -> np.ndarray:

@@ -23,6 +23,8 @@
 #                                              # with SFT seed SEED, validation chains
 #   bash experiments/markov_base.sh wording NAME  # the validation chains again with the training wording: the gap
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
+#   bash experiments/markov_base.sh rewording  # from the base's last checkpoint, 10k more steps: a rewording shift on
+#                                              # the instruction, isotropic noise on it, neither; validation chains
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -210,6 +212,24 @@ dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step 
   validate $RUNS/sft/markov_d_40k sft_markov_d_40k 1000  # 200 chains resolve about 0.2 (docs/results.md)
   done_or $R/eval_sft_markov_d_40k_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_d_40k/policy.pt --scene D \
     --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_d_40k_D_1000.json
+}
+
+rewording() {  # the held-out wording costs the base a third of its score (wording sft_markov_abc_more_100k_mixing):
+  # 10k more steps from its last checkpoint with the rewording shift (--lang-shift), with noise of the same size
+  # (--lang-noise; both move an embedding about as far as a held-out instruction sits from its nearest paraphrase,
+  # 0.41), and with neither (the control); the same validation chains, CALVIN's wording and the training wording
+  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  for variant in shift noise control; do
+    local run=$RUNS/sft/markov_abc_110k_$variant
+    resume_from $run $RUNS/sft/markov_abc_more_100k_mixing
+    local extra=()
+    [ $variant = shift ] && extra=(--lang-shift 0.65)
+    [ $variant = noise ] && extra=(--lang-noise 0.4)
+    [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps 110000 \
+      --layout-mixing "${extra[@]}"
+    validate $run sft_markov_abc_110k_$variant
+  done
+  for variant in shift noise control; do wording sft_markov_abc_110k_$variant; done
 }
 
 "$@"

@@ -155,10 +155,13 @@ class DemoDataset:
     def __len__(self) -> int:
         return len(self.actions)
 
-    def batch(self, index: np.ndarray, rng: np.random.Generator, lang_noise: float = 0.0) -> tuple[dict, np.ndarray]:
+    def batch(self, index: np.ndarray, rng: np.random.Generator, lang_noise: float = 0.0,
+              lang_shift: float = 0.0) -> tuple[dict, np.ndarray]:
         obs = {k: v[index] for k, v in self.obs.items()}
         choice = rng.integers(self.paraphrases.shape[1], size=len(index))
         obs["lang"] = self.paraphrases[self.tasks[index], choice]
+        if lang_shift:
+            obs["lang"] = rewording_shift(rng, obs["lang"], self.paraphrases, lang_shift)
         if lang_noise:
             obs["lang"] = obs["lang"] + embedding_noise(rng, obs["lang"].shape, lang_noise)
         if self.mixed_parts is not None:
@@ -189,6 +192,19 @@ def embedding_noise(rng: np.random.Generator, shape: tuple, norm: float) -> np.n
     cosine ≈ 0.9 from its training paraphrases (distance ≈ 0.45), where a policy that saw only a few exact points
     per task has never been; noise teaches it the neighbourhood."""
     return (rng.standard_normal(shape) * (norm / np.sqrt(shape[-1]))).astype(np.float32)
+
+
+def rewording_shift(rng: np.random.Generator, lang: np.ndarray, paraphrases: np.ndarray, scale: float) -> np.ndarray:
+    """Each row of ``lang`` moved by ``scale`` times a rewording, renormalised: the difference between two training
+    paraphrases of one randomly drawn task (``paraphrases``: (n_tasks, n_paraphrases, dim)). Two wordings of one
+    task differ in style, not meaning; carried over to another task's instruction, the difference is a rewording
+    the policy never saw, along the directions in which real rewordings move the embedding (a held-out
+    instruction differs from its training paraphrases in wording only, not in any isotropic direction)."""
+    n_tasks, n_paraphrases = paraphrases.shape[:2]
+    donors = rng.integers(n_tasks, size=len(lang))
+    first, second = rng.integers(n_paraphrases, size=(2, len(lang)))
+    shifted = lang + scale * (paraphrases[donors, first] - paraphrases[donors, second])
+    return (shifted / np.linalg.norm(shifted, axis=1, keepdims=True)).astype(np.float32)
 
 
 def make_env(env_id: str, obs_mode: str, **kwargs):

@@ -54,6 +54,7 @@ class SFTConfig:
     ema: float | None = None  # e.g. 0.999: keep an exponential moving average of the weights and export it
     augment_shift: int = 4  # rgb: random shift of up to this many pixels (pad + crop), 0 = off
     lang_noise: float = 0.0  # norm of the Gaussian noise added to each sample's (unit) instruction embedding, 0 = off
+    lang_shift: float = 0.0  # > 0: add this times a rewording (two paraphrases of a random task, subtracted), 0 = off
     action_history: int = 0  # > 0: the policy also sees the last N actions sent (the env's action_history); state only
     paraphrases: int | None = None  # train on the first N training paraphrases of each CALVIN task (None: all 12)
     targets: str = "executed"  # or "expert": the Markov expert's label at every frame (DAgger), see DemoDataset
@@ -93,6 +94,9 @@ class SFTConfig:
             raise ValueError(f"paraphrases must be a positive int or None (all), got {self.paraphrases!r}")
         if not 0 <= self.lang_noise <= 1:
             raise ValueError(f"lang_noise must be in [0, 1] (the embedding has norm 1), got {self.lang_noise!r}")
+        if isinstance(self.lang_shift, bool) or not isinstance(self.lang_shift, (int, float)) \
+                or not 0 <= self.lang_shift <= 2:
+            raise ValueError(f"lang_shift must be a number in [0, 2], got {self.lang_shift!r}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and self.minutes > 0):
@@ -256,7 +260,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
             if config.minutes is not None and before + time.time() - start > 60 * config.minutes:
                 break
             index = rng.integers(len(dataset), size=config.batch_size)
-            obs, actions = _to_tensors(*dataset.batch(index, rng, config.lang_noise))
+            obs, actions = _to_tensors(*dataset.batch(index, rng, config.lang_noise, config.lang_shift))
             mask = th.as_tensor(dataset.masks[index]) if config.mask_padding else None
             if config.backbone == "rgb":
                 for key in IMAGE_KEYS:

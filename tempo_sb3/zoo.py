@@ -16,8 +16,10 @@ for the rl-zoo3 commands a zoo user types from habit.
 
 from __future__ import annotations
 
+import functools
 import runpy
 import sys
+from pathlib import Path
 
 # script name -> rl-zoo3 module run as __main__ (rl-zoo3's ``python -m rl_zoo3.cli`` names, plus its other scripts)
 SCRIPTS = {"train": "rl_zoo3.train", "enjoy": "rl_zoo3.enjoy", "record_video": "rl_zoo3.record_video",
@@ -32,17 +34,60 @@ def algorithms() -> dict:
     return {"tempo": TEMPO, "flower_rl": FlowerRL}
 
 
+# the constructor arguments of TEMPO and FlowerRL that name files: a YAML gives them relative to its own folder
+PATH_KEYS = ("pretrained", "demonstrations")
+
+
+def resolve_paths(settings: dict, config_file) -> dict:
+    """``settings`` (one YAML entry) with each relative path under ``PATH_KEYS`` read from ``config_file``'s folder,
+    so that a config means the same files from any working directory (absolute paths are kept)."""
+    folder = Path(config_file).resolve().parent
+
+    def resolved(path):
+        return path if path is None or Path(path).is_absolute() else str(folder / path)
+
+    out = dict(settings)
+    for key in PATH_KEYS:
+        if isinstance(out.get(key), str):
+            out[key] = resolved(out[key])
+        elif isinstance(out.get(key), (list, tuple)):
+            out[key] = [resolved(path) if isinstance(path, str) else path for path in out[key]]
+    return out
+
+
+def _with_config_relative_paths(read_hyperparameters):
+    """rl-zoo3's ``ExperimentManager.read_hyperparameters`` with this package's file arguments taken relative to
+    the YAML file; those given on the command line (``--hyperparams``) stay relative to the working directory."""
+    @functools.wraps(read_hyperparameters)
+    def read(self):
+        hyperparams, saved = read_hyperparameters(self)
+        if self.algo in algorithms() and self.config.endswith((".yml", ".yaml")):
+            given = self.custom_hyperparams or {}
+            from_yaml = resolve_paths({k: v for k, v in hyperparams.items() if k not in given}, self.config)
+            hyperparams.update(from_yaml)
+            saved.update({key: hyperparams[key] for key in saved})
+        return hyperparams, saved
+
+    read.resolves_config_paths = True
+    return read
+
+
 def register() -> None:
-    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read).
-    Calling it again changes nothing."""
+    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read), and
+    have their YAML entries' file paths read relative to the YAML. Calling it again changes nothing."""
     import rl_zoo3
+    from rl_zoo3.exp_manager import ExperimentManager
 
     rl_zoo3.ALGOS.update(algorithms())
+    if not getattr(ExperimentManager.read_hyperparameters, "resolves_config_paths", False):
+        ExperimentManager.read_hyperparameters = _with_config_relative_paths(ExperimentManager.read_hyperparameters)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or argv[0] in ("-h", "--help"):
+        prog = "tempo-zoo" if Path(sys.argv[0]).name == "tempo-zoo" else "python -m tempo_sb3.zoo"
+        print(f"usage: {prog} SCRIPT [ARGS...]  (ARGS are the rl-zoo3 script's own)\n")
         print(__doc__.strip())
         print(f"\nscripts: {', '.join(SCRIPTS)}")
         return 0 if argv else 2

@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
 from tempo_sb3 import TEMPO
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
 def demo_module(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT))
-    import demo
+    from tempo_cli import demo
 
     return demo
 

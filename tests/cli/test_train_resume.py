@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -13,7 +12,6 @@ import envs  # noqa: F401
 from tempo_sb3 import TEMPO
 from tempo_sb3 import resume
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class Killed(BaseException):
@@ -22,9 +20,8 @@ class Killed(BaseException):
 
 @pytest.fixture()
 def train_module(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT))
     monkeypatch.setattr(sys, "argv", sys.argv[:1])
-    import train
+    from tempo_cli import train
 
     return train
 

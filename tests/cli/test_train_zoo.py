@@ -19,8 +19,7 @@ CONFIGS = sorted((ROOT / "zoo_configs").glob("*.yml"))
 
 @pytest.fixture()
 def train_module(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT))
-    import train
+    from tempo_cli import train
 
     return train
 
@@ -68,8 +67,9 @@ def test_every_config_starts_from_a_committed_base_made_for_its_env(path, env_id
     observations and the same action reference (the constructor refuses either mismatch)."""
     algo = "flower_rl" if path.stem.startswith("flower_rl") else "tempo"
     config = train_module.check_config(path, env_id, algo)
-    pretrained = ROOT / config["pretrained"]
-    assert pretrained.is_file(), f"{path.name}: {config['pretrained']} is not in the tree"
+    pretrained = Path(config["pretrained"])  # check_config read it from the YAML's folder
+    assert pretrained.is_file() and ROOT.resolve() in pretrained.resolve().parents, \
+        f"{path.name}: {config['pretrained']} is not in the tree"
     env = gym.make(env_id, **config["env_kwargs"])
     model = train_module.rl_algorithms()[algo]("VLAPolicy", env, pretrained=str(pretrained), buffer_size=100,
                                                learning_starts=10)

@@ -31,12 +31,21 @@ def _zoo(*args, cwd) -> subprocess.CompletedProcess:
 
 
 def test_rl_zoo3_train_then_enjoy_run_tempo(tiny_sft_policy, tmp_path):
+    """From a working directory of its own, with a YAML whose ``pretrained`` is relative to the YAML's folder."""
+    import shutil
+
+    import yaml
+
+    entry = yaml.safe_load((ROOT / "zoo_configs" / "tempo.yml").read_text())["CalvinReplica-D-v0"]
+    work = tmp_path / "work" / "here"  # where ../policies/tiny.pt names no file
+    (tmp_path / "configs").mkdir(), (tmp_path / "policies").mkdir(), work.mkdir(parents=True)
+    shutil.copy(tiny_sft_policy, tmp_path / "policies" / "tiny.pt")
+    config = tmp_path / "configs" / "tempo.yml"
+    config.write_text(yaml.safe_dump({"CalvinReplica-D-v0": {**entry, "pretrained": "../policies/tiny.pt"}}))
     logs = tmp_path / "logs"
     trained = _zoo("train", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "--gym-packages", "envs",
-                   "-conf", ROOT / "zoo_configs" / "tempo.yml",
-                   "-n", 20, "-f", logs, "--seed", 2, "--eval-freq", -1, "--hyperparams",
-                   f"pretrained:{str(tiny_sft_policy)!r}", "learning_starts:10", "batch_size:8", "buffer_size:200",
-                   cwd=tmp_path)
+                   "-conf", config, "-n", 20, "-f", logs, "--seed", 2, "--eval-freq", -1, "--hyperparams",
+                   "learning_starts:10", "batch_size:8", "buffer_size:200", cwd=work)
     assert trained.returncode == 0, trained.stderr[-3000:]
     model = logs / "tempo" / "CalvinReplica-D-v0_1" / "CalvinReplica-D-v0.zip"
     assert model.is_file()
@@ -45,7 +54,7 @@ def test_rl_zoo3_train_then_enjoy_run_tempo(tiny_sft_policy, tmp_path):
     assert TEMPO.load(model).num_timesteps == 20
     played = _zoo("enjoy", "--algo", "tempo", "--env", "CalvinReplica-D-v0", "--gym-packages", "envs", "-f", logs,
                   "--exp-id", 1, "-n", 3,
-                  "--no-render", "--deterministic", cwd=tmp_path)
+                  "--no-render", "--deterministic", cwd=work)
     assert played.returncode == 0, played.stderr[-3000:]
 
 
@@ -57,3 +66,15 @@ def test_the_entry_names_its_scripts(argv, code, text, capsys):
     assert main(argv) == code
     captured = capsys.readouterr()
     assert text in captured.out + captured.err
+
+
+def test_config_paths_are_read_from_the_yamls_folder(tmp_path):
+    from tempo_sb3.zoo import resolve_paths
+
+    config = tmp_path / "zoo" / "tempo.yml"
+    settings = {"pretrained": "../checkpoints/base/policy.pt", "demonstrations": ["../../data/a", "/abs/b"],
+                "batch_size": 64}
+    resolved = resolve_paths(settings, config)
+    assert resolved == {"pretrained": str(tmp_path / "zoo" / "../checkpoints/base/policy.pt"),
+                        "demonstrations": [str(tmp_path / "zoo" / "../../data/a"), "/abs/b"], "batch_size": 64}
+    assert settings["pretrained"] == "../checkpoints/base/policy.pt"  # the entry itself is left as it was

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
 from envs.chain_journal import ChainJournal
 from envs.evaluation import ChainResult
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class Killed(BaseException):
@@ -40,9 +38,8 @@ def test_a_journal_of_other_settings_is_refused_and_kept(tmp_path):
 
 
 def test_a_killed_evaluation_continues_to_the_table_of_an_uninterrupted_one(tmp_path, monkeypatch, capsys):
-    monkeypatch.syspath_prepend(str(ROOT))
     monkeypatch.setattr(sys, "argv", sys.argv[:1])
-    import evaluate
+    from tempo_cli import evaluate
 
     def command(out):
         return ["--policy", "random", "--scene", "D", "--n-chains", "3", "--obs-mode", "state", "--workers", "1",

@@ -240,7 +240,6 @@ def test_perturb_policy_needs_record_py(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "--perturb-policy needs a policy loader" in err and "run `python record.py`" in err
     # ... which passes tempo_sb3.policies.load_model (a bad probability is refused once the policy is loaded).
-    monkeypatch.syspath_prepend(str(ROOT))
     import record
 
     assert record.main([*argv, "--perturb-probability", "0"]) == 1
@@ -264,8 +263,7 @@ def test_unwritable_out_is_refused_before_recording(tmp_path, capsys):
 # --- evaluate.py -----------------------------------------------------------------------------------------------------
 @pytest.fixture()
 def evaluate_module(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT))
-    import evaluate
+    from tempo_cli import evaluate
 
     return evaluate
 

@@ -11,7 +11,7 @@ import pytest
 import torch as th
 
 import envs  # noqa: F401  (registers the ids)
-import evaluate
+from tempo_cli import evaluate
 from envs import realworld_demos
 from envs.realworld import INSTRUCTIONS
 from tempo_sb3 import VLAPolicy

@@ -15,7 +15,6 @@ from tempo_sb3.policies import load_model
 from tempo_sb3.policies import VLAPolicy
 from tempo_sb3.sft import DemoDataset, SFTConfig, _learning_rate, train_sft
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _config(recording, out, **overrides) -> SFTConfig:
@@ -83,6 +82,8 @@ def test_sft_refuses_bad_settings(recording, tmp_path):
         train_sft(_config(recording, tmp_path / "other", lr_schedule="linear"), progress=False)
     with pytest.raises(ValueError, match="lang_noise must be in .*got 1.5"):
         train_sft(_config(recording, tmp_path / "other", lang_noise=1.5), progress=False)
+    with pytest.raises(ValueError, match=r"lang_shift must be a number in \[0, 2\], got -0.5"):
+        train_sft(_config(recording, tmp_path / "other", lang_shift=-0.5), progress=False)
     with pytest.raises(ValueError, match="paraphrases must be a positive int or None .*got 0"):
         train_sft(_config(recording, tmp_path / "other", paraphrases=0), progress=False)
 
@@ -96,6 +97,22 @@ def test_lang_noise_moves_only_the_instruction_by_about_its_norm(recording):
     assert abs(shift.mean() - 0.3) < 0.02 and shift.std() > 0
     np.testing.assert_array_equal(noisy_actions, clean_actions)
     np.testing.assert_array_equal(noisy_obs["robot_obs"], clean_obs["robot_obs"])
+
+
+def test_rewording_shift_adds_the_difference_of_two_paraphrases_of_one_task():
+    from tempo_sb3.demo_dataset import rewording_shift
+
+    # 3 tasks x 2 paraphrases, each paraphrase its own axis: a shift names its donor task and paraphrases exactly
+    paraphrases = np.eye(8, dtype=np.float32)[:6].reshape(3, 2, 8)
+    lang = np.tile(np.eye(8, dtype=np.float32)[7], (500, 1))
+    shifted = rewording_shift(np.random.default_rng(0), lang, paraphrases, scale=0.5)
+    np.testing.assert_allclose(np.linalg.norm(shifted, axis=1), 1.0, rtol=1e-6)
+    moved = shifted[:, :6] / shifted[:, 7:8]  # undo the renormalisation: 0.5 * (p_first - p_second)
+    for row in moved[np.abs(moved).sum(axis=1) > 0]:
+        plus, minus = np.flatnonzero(row > 0), np.flatnonzero(row < 0)
+        assert row[plus] == pytest.approx([0.5]) and row[minus] == pytest.approx([-0.5])
+        assert plus[0] // 2 == minus[0] // 2  # both from the same task
+    assert 0.3 < np.mean(np.abs(moved).sum(axis=1) == 0) < 0.7  # half the draws pick the same paraphrase twice
 
 
 def test_paraphrases_limits_each_task_to_its_first_n_instructions(recording):
@@ -132,8 +149,7 @@ def saved_policy(recording, tmp_path_factory) -> Path:
 
 @pytest.fixture()
 def evaluate_module(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT))
-    import evaluate
+    from tempo_cli import evaluate
 
     return evaluate
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import find_chain, run_expert
 
-import evaluate
+from tempo_cli import evaluate
 from envs import demos
 from envs.experts import ScriptedExpert
 from envs.experts.motion import MAX_LEAD, commanded_pose, reference_frame, servo_action, track

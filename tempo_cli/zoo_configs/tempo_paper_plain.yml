@@ -1,17 +1,13 @@
-# FlowerRL with the paper_plain recipe (no warm-up, target clip, BC anchor or gradient clip).
+# TEMPO 5:1 exactly as the paper states it: no critic warm-up, no target clip, no BC anchor, no gradient clip.
+# File paths (pretrained, demonstrations) are read relative to this file's folder, from any working directory.
 CalvinReplica-D-v0:
   n_timesteps: 4000
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: 'checkpoints/sft_markov_abc_mixing/policy.pt'
-  policy_delay: 2
+  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
+  update_ratio: '5:1'
   buffer_size: 100000
   learning_starts: 500
   batch_size: 64
-  gamma: 0.99
-  tau: 0.005
-  latent_noise: 0.05
-  action_noise_std: 0.1
-  critic_lr: 0.0003
   recipe: 'paper_plain'

@@ -1,12 +1,14 @@
-# TEMPO 5:1 exactly as the paper states it: no critic warm-up, no target clip, no BC anchor, no gradient clip.
+# Table IV: post-training on one subtask only (task_set): only its transitions enter the buffers.
+# File paths (pretrained, demonstrations) are read relative to this file's folder, from any working directory.
 CalvinReplica-D-v0:
   n_timesteps: 4000
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: 'checkpoints/sft_markov_abc_mixing/policy.pt'
+  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
   update_ratio: '5:1'
+  task_set: ['open_drawer']
   buffer_size: 100000
   learning_starts: 500
   batch_size: 64
-  recipe: 'paper_plain'
+  actor_warmup_steps: 1000

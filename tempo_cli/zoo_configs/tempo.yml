@@ -1,4 +1,5 @@
 # TEMPO on the CALVIN replica (rl-zoo3 format: keyed by env id). Post-trains a saved VLAPolicy (train.py --algo sft).
+# File paths (pretrained, demonstrations) are read relative to this file's folder, from any working directory.
 #   python train.py --algo tempo --env CalvinReplica-D-v0 --conf-file zoo_configs/tempo.yml --seed 0
 # Keys other than rl-zoo3's (n_timesteps, policy, env_kwargs, ...) are TEMPO's constructor arguments.
 # CPU-sized (the README's measured runs: ~15 min on one core): 4000 chunks, batch 64, actors after 1000 critic
@@ -8,7 +9,7 @@ CalvinReplica-D-v0:
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: 'checkpoints/sft_markov_abc_mixing/policy.pt'
+  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
   update_ratio: '5:1'           # rho = f_a / f_s (eq. 14): d_s = 10 with N_a = N_s = 1, d_a = 2
   n_action_updates: 1
   n_semantic_updates: 1
@@ -30,8 +31,8 @@ BlockSlide-v0: &realworld
   n_timesteps: 1500
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
-  pretrained: 'checkpoints/sft_state_blockslide/policy.pt'
-  demonstrations: 'data/blockslide'
+  pretrained: '../checkpoints/sft_state_blockslide/policy.pt'
+  demonstrations: '../../data/blockslide'
   update_ratio: '5:1'
   n_action_updates: 1
   n_semantic_updates: 1
@@ -48,5 +49,5 @@ BlockSlide-v0: &realworld
   recipe: 'default'
 CarRetrieval-v0:
   <<: *realworld
-  pretrained: 'checkpoints/sft_state_carretrieval/policy.pt'
-  demonstrations: 'data/carretrieval'
+  pretrained: '../checkpoints/sft_state_carretrieval/policy.pt'
+  demonstrations: '../../data/carretrieval'

@@ -1,11 +1,12 @@
 # FlowerRL, the single-loop baseline: one critic Q(h, a), projection and expert trained together.
+# File paths (pretrained, demonstrations) are read relative to this file's folder, from any working directory.
 #   python train.py --algo flower_rl --env CalvinReplica-D-v0 --conf-file zoo_configs/flower_rl.yml --seed 0
 CalvinReplica-D-v0:
   n_timesteps: 4000
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: 'checkpoints/sft_markov_abc_mixing/policy.pt'
+  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
   policy_delay: 2
   buffer_size: 100000
   learning_starts: 500
@@ -23,8 +24,8 @@ BlockSlide-v0: &realworld
   n_timesteps: 1500
   policy: 'VLAPolicy'
   env_kwargs: {obs_mode: state, action_chunk: 10}
-  pretrained: 'checkpoints/sft_state_blockslide/policy.pt'
-  demonstrations: 'data/blockslide'
+  pretrained: '../checkpoints/sft_state_blockslide/policy.pt'
+  demonstrations: '../../data/blockslide'
   policy_delay: 2
   buffer_size: 100000
   learning_starts: 200
@@ -38,5 +39,5 @@ BlockSlide-v0: &realworld
   recipe: 'default'
 CarRetrieval-v0:
   <<: *realworld
-  pretrained: 'checkpoints/sft_state_carretrieval/policy.pt'
-  demonstrations: 'data/carretrieval'
+  pretrained: '../checkpoints/sft_state_carretrieval/policy.pt'
+  demonstrations: '../../data/carretrieval'
