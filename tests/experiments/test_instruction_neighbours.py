@@ -25,3 +25,15 @@ def test_a_held_out_instruction_worded_as_another_task_lands_on_it(script, monke
     assert rows["turn_on_led"]["nearest_task"] == "turn_on_led"
     assert rows["turn_on_led"]["own_cosine"] == pytest.approx(1.0, abs=1e-5)
     assert len(rows) == len(TRAIN_INSTRUCTIONS)
+
+
+def test_leave_one_out_counts_a_paraphrase_only_when_its_own_task_is_nearest(script, monkeypatch):
+    # two tasks, two paraphrases each; open_drawer's second paraphrase is worded as close_drawer's first
+    table = {"open_drawer": ("open the drawer", TRAIN_INSTRUCTIONS["close_drawer"][0]),
+             "close_drawer": (TRAIN_INSTRUCTIONS["close_drawer"][0], "close the drawer")}
+    monkeypatch.setattr(script, "TRAIN_INSTRUCTIONS", table)
+    hits = script.leave_one_out()
+    assert hits["paraphrases"] == 4
+    # left out, open_drawer's copy of a close_drawer sentence lands on close_drawer, and that sentence, left out of
+    # close_drawer, lands on its copy in open_drawer: at most two of the four are right by nearest paraphrase
+    assert hits["nearest paraphrase"] <= 2
