@@ -13,7 +13,9 @@ SFT: rerunning the same command resumes from the run's checkpoint. TEMPO / Flowe
 experiment manager (``rl_zoo3.train``, with these algorithms registered): its YAML configs, EvalCallback
 (``--eval-freq``), CheckpointCallback (``--save-freq``), continuing a run (``-i model.zip``, with the replay buffer
 next to it when saved with ``--save-replay-buffer``) and TensorBoard (``--tensorboard-log``) work as for SB3's own
-algorithms; logs go to ``--log-folder``/ALGO/ENV_N. TensorBoard: ``tensorboard --logdir runs``.
+algorithms; logs go to ``--log-folder``/ALGO/ENV_N. TensorBoard: ``tensorboard --logdir runs``. rl-zoo3's own flags
+``-conf``, ``--num-threads``, ``--env-kwargs``, ``--vec-env``, ``--n-eval-envs``, ``--device``, ``-uuid``,
+``--verbose`` and ``--log-interval`` are passed to it with its meanings; a YAML's file paths are read from its folder.
 With ``--checkpoint-freq N`` a TEMPO / FlowerRL run keeps resume checkpoints (model, both buffers, counters; the
 last two, every N chunks; ``tempo_sb3/resume.py``): rerunning the same command after a kill continues the newest
 one in the same run folder, to the same budget.
@@ -121,7 +123,8 @@ def run_fingerprint(args) -> str:
                                     hyperparams=list(args.hyperparams), pretrained=content(args.pretrained),
                                     trained_agent=content(args.trained_agent), seed=args.seed,
                                     n_timesteps=args.n_timesteps, eval_freq=args.eval_freq,
-                                    eval_episodes=args.eval_episodes))
+                                    eval_episodes=args.eval_episodes,
+                                    **({"env_kwargs": list(args.env_kwargs)} if args.env_kwargs else {})))
 
 
 def resumable_zoo(args, manager_class):
@@ -193,8 +196,14 @@ def run_zoo(args) -> int:
     argv = ["rl_zoo3", "--algo", args.algo, "--env", args.env, "--conf-file", str(args.conf_file),
             "--gym-packages", "envs", "--seed", str(args.seed), "--eval-freq", str(args.eval_freq),
             "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.save_freq),
-            "--log-folder", str(args.log_folder), "--num-threads", str(args.threads), "--device", "cpu"]
-    if args.eval_freq > 0:
+            "--log-folder", str(args.log_folder), "--num-threads", str(args.threads), "--device", args.device,
+            "--vec-env", args.vec_env, "--n-eval-envs", str(args.n_eval_envs), "--verbose", str(args.verbose),
+            "--log-interval", str(args.log_interval)]
+    if args.uuid:
+        argv += ["--uuid"]
+    if args.env_kwargs:
+        argv += ["--env-kwargs", *args.env_kwargs]  # rl-zoo3 builds the evaluation env from these as well
+    elif args.eval_freq > 0:
         # rl-zoo3 2.9 builds the EvalCallback's env from the command line's --env-kwargs only, not from the YAML's
         # env_kwargs: without this the evaluation env would have other observations than the training env.
         env_kwargs = check_config(args.conf_file, args.env, args.algo).get("env_kwargs") or {}
@@ -280,10 +289,20 @@ def parse_args(argv=None) -> argparse.Namespace:
                      help="leave a chunk's 'hold still' steps past its segment's end out of the loss")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
+    parser.add_argument("--threads", "--num-threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
     rl = parser.add_argument_group("tempo / flower_rl (rl-zoo3)")
     rl.add_argument("--env", default="CalvinReplica-D-v0", help="environment id")
-    rl.add_argument("--conf-file", type=Path, default=None, help="rl-zoo3 YAML (default zoo_configs/ALGO.yml)")
+    rl.add_argument("-conf", "--conf-file", type=Path, default=None, help="rl-zoo3 YAML (default zoo_configs/ALGO.yml)")
+    rl.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE",
+                    help="env constructor arguments, replacing the YAML's env_kwargs (rl-zoo3's meaning); the "
+                         "evaluation env gets them too")
+    rl.add_argument("--vec-env", choices=("dummy", "subproc"), default="dummy", help="rl-zoo3's VecEnv type")
+    rl.add_argument("--n-eval-envs", type=int, default=1, help="envs of the EvalCallback")
+    rl.add_argument("--device", default="cpu", help="torch device of the model (rl-zoo3's --device)")
+    rl.add_argument("-uuid", "--uuid", action="store_true", help="a unique suffix on the run folder (rl-zoo3)")
+    rl.add_argument("--verbose", type=int, choices=(0, 1, 2), default=1, help="SB3 verbosity")
+    rl.add_argument("--log-interval", type=int, default=-1,
+                    help="episodes between log dumps (-1: the algorithm's default; rl-zoo3's meaning)")
     rl.add_argument("--pretrained", type=Path, default=None, help="the SFT policy.pt to post-train (overrides YAML)")
     rl.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard folder")
     rl.add_argument("--eval-freq", type=int, default=-1, help="EvalCallback every N steps (-1: off)")
@@ -302,7 +321,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     for flag, value, low in (("--n-timesteps", args.n_timesteps, 0), ("--eval-episodes", args.eval_episodes, 1),
-                             ("--seed", args.seed, 0), ("--threads", args.threads, 1)):
+                             ("--seed", args.seed, 0), ("--threads", args.threads, 1),
+                             ("--n-eval-envs", args.n_eval_envs, 1)):
         if value is not None and value < low:
             parser.error(f"{flag} must be >= {low}, got {value}")
     for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq),
@@ -320,6 +340,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.conf_file = args.conf_file or ZOO_CONFIGS / f"{args.algo}.yml"
         if args.pretrained is not None and not args.pretrained.is_file():
             parser.error(f"--pretrained {args.pretrained}: no such file")
+        bad = [item for item in args.env_kwargs if ":" not in item or not item.split(":", 1)[0]]
+        if bad:
+            parser.error(f"--env-kwargs {bad[0]!r}: expected KEY:VALUE")
+        if args.log_interval == 0 or args.log_interval < -2:
+            parser.error(f"--log-interval must be >= 1, or -1 (default) / -2 (off), got {args.log_interval}")
         try:
             check_config(args.conf_file, args.env, args.algo)
             check_overrides(args.hyperparams, args.algo)

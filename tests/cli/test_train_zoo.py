@@ -175,3 +175,33 @@ def test_malformed_configs_are_refused_by_name(train_module, tmp_path, capsys):
             train_module.parse_args(["--algo", "tempo", "--conf-file", _yaml_with(tmp_path, name, text)])
         err = capsys.readouterr().err
         assert message in err and name in err, (name, err)
+
+
+def test_rl_zoo3_flags_reach_rl_zoo3_with_its_meanings(train_module, monkeypatch):
+    import rl_zoo3.train
+
+    seen = []
+    monkeypatch.setattr(rl_zoo3.train, "train", lambda: seen.append(list(sys.argv)))
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    conf = str(ROOT / "zoo_configs" / "tempo.yml")
+    assert train_module.main(["--algo", "tempo", "-conf", conf, "--num-threads", "2", "--device", "cpu",
+                              "--vec-env", "subproc", "--n-eval-envs", "2", "-uuid", "--verbose", "0",
+                              "--log-interval", "10", "--eval-freq", "100",
+                              "--env-kwargs", "obs_mode:'state'", "action_chunk:10"]) == 0
+    (argv,) = seen
+    def value(flag):
+        return argv[argv.index(flag) + 1]
+    assert value("--conf-file") == conf and value("--num-threads") == "2" and value("--vec-env") == "subproc"
+    assert value("--n-eval-envs") == "2" and value("--verbose") == "0" and value("--log-interval") == "10"
+    assert "--uuid" in argv and argv[argv.index("--env-kwargs") + 1:][:2] == ["obs_mode:'state'", "action_chunk:10"]
+    assert "--eval-env-kwargs" not in argv  # rl-zoo3 evaluates in the command line's env_kwargs then
+
+
+@pytest.mark.parametrize("argv, message", [(["--env-kwargs", "obs_mode"], "--env-kwargs 'obs_mode': expected KEY:VALUE"),
+                                           (["--log-interval", "0"], "--log-interval must be >= 1"),
+                                           (["--n-eval-envs", "0"], "--n-eval-envs must be >= 1"),
+                                           (["--verbose", "3"], "invalid choice")])
+def test_bad_rl_zoo3_flags_are_one_clear_error(train_module, argv, message, capsys):
+    with pytest.raises(SystemExit):
+        train_module.parse_args(["--algo", "tempo", *argv])
+    assert message in capsys.readouterr().err
