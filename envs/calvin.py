@@ -24,7 +24,7 @@ from envs.replica_env import ReplicaEnv
 from envs.robot import ACTION_REFERENCES, Panda
 from envs.scene import LAYOUT_PARTS, SLIDER_BLOCK_Z, PlayTable, contacts
 from envs.scene_configs import scene_config
-from envs.sim import GRIPPER_CAMERA, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution, make_client
+from envs.sim import GRIPPER_CAMERA, RENDER_RESOLUTION, STATIC_CAMERA, SUBSTEPS, Camera, check_resolution
 from envs.task_parts import task_layout_parts
 from envs.tasks import CALVIN_TASKS, is_task_success, validate_tasks
 
@@ -60,6 +60,7 @@ class CalvinReplicaEnv(ReplicaEnv):
         action_mode: str = "relative",
         chains: str = "train",
         render_mode: str | None = None,
+        render_resolution: int = RENDER_RESOLUTION,
         instructions: str = "eval",
         action_reference: str = "target",
         layout_obs: bool = False,
@@ -72,7 +73,6 @@ class CalvinReplicaEnv(ReplicaEnv):
         # "train": evaluation chains say each subtask with its first training paraphrase instead of CALVIN's held-out
         # instruction; not CALVIN's protocol, a diagnostic of how much a policy loses to unseen wording
         self.eval_instructions = _choice("instructions", instructions, INSTRUCTION_SETS)
-        self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
         # True: the observation also holds "layout_obs", where the table's parts stand (PlayTable.layout_observation,
         # envs.scene.LAYOUT_PARTS); not CALVIN's observation
         if not isinstance(layout_obs, (bool, np.bool_)):
@@ -85,7 +85,7 @@ class CalvinReplicaEnv(ReplicaEnv):
         static_resolution = check_resolution("static_resolution", static_resolution)
         gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
 
-        self.p = make_client()
+        self._connect(render_mode, render_resolution, STATIC_CAMERA)
         self.table = PlayTable(self.p, self.cfg)
         # what a relative action is added to: the commanded target (CALVIN's default), the TCP, or the clamped target
         self.robot = Panda(self.p, action_reference=_choice("action_reference", action_reference, ACTION_REFERENCES))
@@ -283,8 +283,8 @@ class CalvinReplicaEnv(ReplicaEnv):
             "steps": self._steps,
         }
 
-    def render_static(self) -> np.ndarray:
-        return render_static(self.static_camera, STATIC_CAMERA)
+    def render_static(self, camera: Camera | None = None) -> np.ndarray:
+        return render_static(camera or self.static_camera, STATIC_CAMERA)
 
     def _observation(self, render: bool) -> dict:
         return observation(self, self.table, render)
@@ -317,3 +317,6 @@ def make_calvin_env(action_chunk: int | None = None, action_history: int = 0, **
     from envs.chunk import with_action_chunk
 
     return with_action_chunk(CalvinReplicaEnv(**kwargs), action_chunk, action_history)
+
+
+make_calvin_env.metadata = CalvinReplicaEnv.metadata  # what gym.make reads of an entry point (render modes)

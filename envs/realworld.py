@@ -51,7 +51,7 @@ from gymnasium import spaces
 from envs.calvin import EP_LEN, _choice, observation, render_static
 from envs.language import LANG_DIM, embed_instruction
 from envs.replica_env import ReplicaEnv
-from envs.sim import SUBSTEPS, Camera, check_resolution, make_client
+from envs.sim import RENDER_RESOLUTION, SUBSTEPS, Camera, check_resolution
 from envs.urdf import UrdfBuilder
 from envs.xarm import HOME_JOINTS, ROBOT_OBS_DIM, XArm
 
@@ -263,18 +263,18 @@ class RealWorldEnv(ReplicaEnv):
     reset_options, ep_len = RESET_OPTIONS, EP_LEN  # CALVIN's 360 control steps (12 s at 30 Hz)
 
     def __init__(self, task: str = "block_slide", obs_mode: str = "rgb", static_resolution: int = 64,
-                 gripper_resolution: int = 64, render_mode: str | None = None):
+                 gripper_resolution: int = 64, render_mode: str | None = None,
+                 render_resolution: int = RENDER_RESOLUTION):
         self.task = _choice("task", task, TASKS)
         self.tasks = (self.task,)  # single-task: every step is this task's
         self.obs_mode = _choice("obs_mode", obs_mode, OBS_MODES)
-        self.render_mode = _choice("render_mode", render_mode, (None, "rgb_array"))
         static_resolution = check_resolution("static_resolution", static_resolution)
         gripper_resolution = check_resolution("gripper_resolution", gripper_resolution)
         self.instruction = INSTRUCTIONS[self.task]
         self.fits_opening = FITS_OPENING[self.task]
         self._lang = embed_instruction(self.instruction)
 
-        self.p = make_client()
+        self._connect(render_mode, render_resolution, STATIC_CAMERA)
         self.cabinet = Cabinet(self.p, self.task)
         self.robot = XArm(self.p)
         self._base_state = self.p.saveState()
@@ -356,8 +356,8 @@ class RealWorldEnv(ReplicaEnv):
                 "start_opening_fits": bool(self.start_opening >= self.fits_opening),
                 "drawer_opening": self.cabinet.opening()}
 
-    def render_static(self) -> np.ndarray:
-        return render_static(self.static_camera, STATIC_CAMERA)
+    def render_static(self, camera: Camera | None = None) -> np.ndarray:
+        return render_static(camera or self.static_camera, STATIC_CAMERA)
 
     def _observation(self, render: bool) -> dict:
         return observation(self, self.cabinet, render)
@@ -368,3 +368,6 @@ def make_realworld_env(action_chunk: int | None = None, **kwargs) -> gym.Env:
     from envs.chunk import with_action_chunk
 
     return with_action_chunk(RealWorldEnv(**kwargs), action_chunk)
+
+
+make_realworld_env.metadata = RealWorldEnv.metadata  # what gym.make reads of an entry point (render modes)

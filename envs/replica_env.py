@@ -18,10 +18,13 @@ import gymnasium as gym
 import numpy as np
 
 from envs.language import embed_instruction
+from envs.sim import Camera, check_resolution, make_client
 
 
 class ReplicaEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    # gym.make reads these from the entry point too (make_calvin_env.metadata), so "rgb_array_list" works through
+    # Gymnasium's RenderCollection
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
     ep_len: int  # control steps before an instruction is truncated
     tasks: tuple[str, ...] = ()  # the tasks this env poses, as its steps' info["task"] names them
@@ -47,10 +50,24 @@ class ReplicaEnv(gym.Env):
         return self._transition(success, render=self.obs_mode == "rgb")
 
     def render(self):
+        """``rgb_array``: the static camera's picture at ``render_resolution`` (its own camera, not the
+        observation's); ``human``: None, PyBullet's window shows the scene as it steps."""
         self._check_open()
         if self.render_mode == "rgb_array":
-            return self.render_static()
+            return self.render_static(self._render_camera)
         return None
+
+    def _connect(self, render_mode, render_resolution: int, camera: dict):
+        """The env's PyBullet client for ``render_mode`` (None, "human": a GUI window, "rgb_array"), checked first so
+        that a bad value leaves nothing connected; sets ``self.p`` and the render camera (``camera``: the static
+        camera's fov, near and far)."""
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}: expected one of {[None, *self.metadata['render_modes']]}")
+        render_resolution = check_resolution("render_resolution", render_resolution)
+        self.render_mode = render_mode
+        self.p = make_client(gui=render_mode == "human")
+        self._render_camera = Camera(self.p, render_resolution, camera["fov"], camera["near"], camera["far"])
+        return self.p
 
     def close(self):
         if getattr(self, "p", None) is not None:

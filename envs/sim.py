@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 
 from envs.quiet import c_output_silenced
@@ -18,6 +21,7 @@ STATIC_CAMERA = dict(eye=(2.871459, -2.166602, 2.555160), target=(-0.026242, -0.
                      up=(0.404140, 0.226298, 0.886262), fov=10.0, near=0.01, far=10.0)
 GRIPPER_CAMERA = dict(fov=75.0, near=0.01, far=2.0)
 MIN_RESOLUTION, MAX_RESOLUTION = 16, 512
+RENDER_RESOLUTION = 200  # render()'s frames: CALVIN's static camera renders 200 x 200
 
 
 class Client(bullet_client.BulletClient):
@@ -31,9 +35,13 @@ class Client(bullet_client.BulletClient):
         return attribute
 
 
-def make_client() -> Client:
+def make_client(gui: bool = False) -> Client:
+    """A headless client, or with ``gui`` PyBullet's own window (``render_mode="human"``; needs a display)."""
+    if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise ValueError("render_mode='human' opens PyBullet's GUI window, which needs a display, and DISPLAY is not "
+                         "set; use render_mode='rgb_array' (frames as arrays) on a headless machine")
     with c_output_silenced(stdout=True):  # connecting with empty options prints "argv[0]=" on stdout
-        client = Client(connection_mode=pybullet.DIRECT)
+        client = Client(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
     client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
     client.setTimeStep(1.0 / PHYSICS_HZ)
     client.setGravity(0, 0, -9.8)

@@ -330,3 +330,35 @@ def test_action_history_holds_the_last_actions_executed_and_clears_with_a_new_ch
     env.close()
     with pytest.raises(ValueError, match="action_history=0.5"):
         make(obs_mode="state", action_history=0.5)
+
+
+# --- rendering ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ["CalvinReplica-D-v0", "BlockSlide-v0"])
+def test_rgb_array_renders_at_its_own_resolution(env_id):
+    env = gym.make(env_id, obs_mode="rgb", static_resolution=32, gripper_resolution=32, render_mode="rgb_array",
+                   render_resolution=48)
+    obs, _ = env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (48, 48, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    assert obs["rgb_static"].shape == (32, 32, 3)  # the observation keeps its camera
+    env.close()
+
+
+def test_gym_make_sees_the_render_modes_so_rgb_array_list_collects_frames():
+    env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, render_mode="rgb_array_list",
+                   render_resolution=32)
+    assert gym.spec("CalvinReplica-D-v0").entry_point == "envs.calvin:make_calvin_env"
+    env.reset(options={"chain": 0})
+    for _ in range(2):
+        env.step(np.zeros((10, 7), np.float32))
+    frames = env.render()
+    assert len(frames) == 3 and all(f.shape == (32, 32, 3) for f in frames)  # the reset's and one per step
+    env.close()
+
+
+def test_human_rendering_without_a_display_is_one_clear_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(ValueError, match="render_mode='human' opens PyBullet's GUI window, which needs a display"):
+        gym.make("CalvinReplica-D-v0", obs_mode="state", render_mode="human")
+    with pytest.raises(ValueError, match="render_resolution=8: camera resolution must be an int"):
+        gym.make("CalvinReplica-D-v0", obs_mode="state", render_mode="rgb_array", render_resolution=8)

@@ -150,8 +150,8 @@ def test_bad_arguments_raise_value_errors(state_envs):
         RealWorldEnv(obs_mode="depth")
     with pytest.raises(ValueError, match="static_resolution=8"):
         RealWorldEnv(static_resolution=8)
-    with pytest.raises(ValueError, match="render_mode='human'"):
-        RealWorldEnv(render_mode="human")
+    with pytest.raises(ValueError, match=r"render_mode='video': expected one of \[None, 'human', 'rgb_array'\]"):
+        RealWorldEnv(render_mode="video")
     with pytest.raises(ValueError, match="action_chunk=0"):
         gym.make("BlockSlide-v0", obs_mode="state", action_chunk=0)
     env = state_envs["block_slide"]
