@@ -16,6 +16,8 @@ next to it when saved with ``--save-replay-buffer``) and TensorBoard (``--tensor
 algorithms; logs go to ``--log-folder``/ALGO/ENV_N. TensorBoard: ``tensorboard --logdir runs``. rl-zoo3's own flags
 ``-conf``, ``--num-threads``, ``--env-kwargs``, ``--vec-env``, ``--n-eval-envs``, ``--device``, ``-uuid``,
 ``--verbose`` and ``--log-interval`` are passed to it with its meanings; a YAML's file paths are read from its folder.
+``-optimize`` runs rl-zoo3's Optuna search over ``tempo_sb3.zoo.SAMPLERS`` (learning rates, the BC anchor, the
+critic warm-up, exploration noise, and TEMPO's rho) with its ``--n-trials``, ``--sampler``, ``--pruner``, ...
 With ``--checkpoint-freq N`` a TEMPO / FlowerRL run keeps resume checkpoints (model, both buffers, counters; the
 last two, every N chunks; ``tempo_sb3/resume.py``): rerunning the same command after a kill continues the newest
 one in the same run folder, to the same budget.
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -201,9 +204,16 @@ def run_zoo(args) -> int:
             "--log-interval", str(args.log_interval)]
     if args.uuid:
         argv += ["--uuid"]
+    if args.optimize_hyperparameters:
+        argv += ["-optimize", "--n-trials", str(args.n_trials), "--n-jobs", str(args.n_jobs), "--sampler",
+                 args.sampler, "--pruner", args.pruner, "--n-startup-trials", str(args.n_startup_trials),
+                 "--no-optim-plots"]
+        argv += ["--n-evaluations", str(args.n_evaluations)] if args.n_evaluations else []
+        argv += ["--storage", args.storage] if args.storage else []
+        argv += ["--study-name", args.study_name] if args.study_name else []
     if args.env_kwargs:
         argv += ["--env-kwargs", *args.env_kwargs]  # rl-zoo3 builds the evaluation env from these as well
-    elif args.eval_freq > 0:
+    elif args.eval_freq > 0 or args.optimize_hyperparameters:  # (a search evaluates every trial)
         # rl-zoo3 2.9 builds the EvalCallback's env from the command line's --env-kwargs only, not from the YAML's
         # env_kwargs: without this the evaluation env would have other observations than the training env.
         env_kwargs = check_config(args.conf_file, args.env, args.algo).get("env_kwargs") or {}
@@ -313,6 +323,17 @@ def parse_args(argv=None) -> argparse.Namespace:
     rl.add_argument("--checkpoint-freq", type=int, default=-1,
                     help="keep resume checkpoints (model, both buffers, counters) every N chunks; rerunning the "
                          "same command continues the newest (-1: off)")
+    search = parser.add_argument_group("tempo / flower_rl hyperparameter search (rl-zoo3's -optimize, Optuna)")
+    search.add_argument("-optimize", "--optimize-hyperparameters", action="store_true",
+                        help="search tempo_sb3.zoo.SAMPLERS' space instead of training once")
+    search.add_argument("--n-trials", type=int, default=10, help="trials of the search")
+    search.add_argument("--n-jobs", type=int, default=1, help="trials run at once")
+    search.add_argument("--sampler", choices=("random", "tpe", "auto"), default="tpe")
+    search.add_argument("--pruner", choices=("halving", "median", "none"), default="median")
+    search.add_argument("--n-startup-trials", type=int, default=10, help="random trials before the sampler's")
+    search.add_argument("--n-evaluations", type=int, default=None, help="evaluations per trial (pruning points)")
+    search.add_argument("--storage", default=None, help="Optuna storage (a .log file or a database URL)")
+    search.add_argument("--study-name", default=None, help="Optuna study name")
     rl.add_argument("-f", "--log-folder", type=Path, default=Path("logs"), help="rl-zoo3 log folder")
     rl.add_argument("--progress", action="store_true", help="progress bar")
     rl.add_argument("-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE",
@@ -322,7 +343,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     for flag, value, low in (("--n-timesteps", args.n_timesteps, 0), ("--eval-episodes", args.eval_episodes, 1),
                              ("--seed", args.seed, 0), ("--threads", args.threads, 1),
-                             ("--n-eval-envs", args.n_eval_envs, 1)):
+                             ("--n-eval-envs", args.n_eval_envs, 1), ("--n-trials", args.n_trials, 1),
+                             ("--n-jobs", args.n_jobs, 1), ("--n-startup-trials", args.n_startup_trials, 0),
+                             ("--n-evaluations", args.n_evaluations, 1)):
         if value is not None and value < low:
             parser.error(f"{flag} must be >= {low}, got {value}")
     for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq),
@@ -340,6 +363,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.conf_file = args.conf_file or ZOO_CONFIGS / f"{args.algo}.yml"
         if args.pretrained is not None and not args.pretrained.is_file():
             parser.error(f"--pretrained {args.pretrained}: no such file")
+        if args.optimize_hyperparameters and importlib.util.find_spec("pandas") is None:
+            parser.error("-optimize needs pandas for rl-zoo3's report of the search: pip install 'tempo-sb3[optimize]'")
+        if args.optimize_hyperparameters and args.checkpoint_freq > 0:
+            parser.error("-optimize runs many short trials; --checkpoint-freq (resuming one run) does not apply")
         bad = [item for item in args.env_kwargs if ":" not in item or not item.split(":", 1)[0]]
         if bad:
             parser.error(f"--env-kwargs {bad[0]!r}: expected KEY:VALUE")

@@ -72,13 +72,39 @@ def _with_config_relative_paths(read_hyperparameters):
     return read
 
 
+def sample_post_training(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict:
+    """``-optimize``'s search space (rl-zoo3's Optuna support) for FlowerRL, and TEMPO's but for its ratio: the
+    critic's and the actors' step sizes, the BC anchor's weight and the critic warm-up of the recipe
+    (tempo_sb3/recipe.py), and the exploration noise in z and in the chunk. Names are the constructor's keywords."""
+    return {"critic_lr": trial.suggest_float("critic_lr", 1e-5, 1e-3, log=True),
+            "actor_lr": trial.suggest_float("actor_lr", 3e-6, 3e-4, log=True),
+            "bc_alpha": trial.suggest_float("bc_alpha", 0.005, 0.5, log=True),
+            "actor_warmup_steps": trial.suggest_categorical("actor_warmup_steps", [0, 500, 1000, 2000]),
+            "latent_noise": trial.suggest_float("latent_noise", 0.0, 0.2),
+            "action_noise_std": trial.suggest_float("action_noise_std", 0.0, 0.3)}
+
+
+def sample_tempo(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict:
+    """``sample_post_training`` plus TEMPO's update ratio rho = f_a / f_s among the paper's Table III values."""
+    return {**sample_post_training(trial, n_actions, n_envs, additional_args),
+            "update_ratio": trial.suggest_categorical("update_ratio", ["1:1", "5:1", "10:1"])}
+
+
+SAMPLERS = {"tempo": sample_tempo, "flower_rl": sample_post_training}
+
+
 def register() -> None:
-    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read), and
-    have their YAML entries' file paths read relative to the YAML. Calling it again changes nothing."""
+    """Put TEMPO and FlowerRL into ``rl_zoo3.ALGOS`` (the one table its train, enjoy and record scripts read) and
+    their search spaces into its Optuna tables (``-optimize``), and have their YAML entries' file paths read
+    relative to the YAML. Calling it again changes nothing."""
     import rl_zoo3
     from rl_zoo3.exp_manager import ExperimentManager
 
     rl_zoo3.ALGOS.update(algorithms())
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER  # the tables -optimize reads
+
+    HYPERPARAMS_SAMPLER.update(SAMPLERS)
+    HYPERPARAMS_CONVERTER.update({name: dict for name in SAMPLERS})  # a trial's parameters are the keywords
     if not getattr(ExperimentManager.read_hyperparameters, "resolves_config_paths", False):
         ExperimentManager.read_hyperparameters = _with_config_relative_paths(ExperimentManager.read_hyperparameters)
 

@@ -205,3 +205,21 @@ def test_bad_rl_zoo3_flags_are_one_clear_error(train_module, argv, message, caps
     with pytest.raises(SystemExit):
         train_module.parse_args(["--algo", "tempo", *argv])
     assert message in capsys.readouterr().err
+
+
+def test_optimize_runs_rl_zoo3s_search_over_the_documented_space(train_module, tiny_sft_policy, tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    logs = tmp_path / "logs"
+    assert train_module.main(["--algo", "tempo", "-optimize", "--n-trials", "1", "--n-evaluations", "1",
+                              "--n-startup-trials", "1", "-n", "20", "--eval-episodes", "1", "--verbose", "0",
+                              "--pretrained", str(tiny_sft_policy), "-f", str(logs), "--hyperparams",
+                              "learning_starts:10", "batch_size:8", "buffer_size:200"]) == 0
+    (report,) = (logs / "tempo").glob("report_CalvinReplica-D-v0_*.csv")
+    import csv
+
+    (row,) = list(csv.DictReader(report.open()))
+    from tempo_sb3.zoo import SAMPLERS
+
+    assert row["params_update_ratio"] in ("1:1", "5:1", "10:1") and row["state"] == "COMPLETE"
+    assert {f"params_{name}" for name in ("critic_lr", "actor_lr", "bc_alpha", "latent_noise")} <= set(row)
+    assert set(SAMPLERS) == {"tempo", "flower_rl"}
