@@ -25,6 +25,7 @@
 #   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
 #   bash experiments/markov_base.sh rewording  # from the base's last checkpoint, 10k more steps: a rewording shift on
 #                                              # the instruction, isotropic noise on it, neither; validation chains
+#   bash experiments/markov_base.sh extend STEPS FROM  # the base's recipe continued from run FROM to STEPS steps
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -230,6 +231,15 @@ rewording() {  # the held-out wording costs the base a third of its score (wordi
     validate $run sft_markov_abc_110k_$variant
   done
   for variant in shift noise control; do wording sft_markov_abc_110k_$variant; done
+}
+
+extend() {  # extend STEPS FROM: the base's last stretch (560 episodes, layout mixing, constant rate) continued from
+  # run FROM's checkpoint to STEPS steps: 10k more steps lifted the base on the validation chains (rewording's control)
+  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  local name=markov_abc_$(( $1 / 1000 ))k run=$RUNS/sft/markov_abc_$(( $1 / 1000 ))k
+  resume_from $run $RUNS/sft/$2
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps $1 --layout-mixing
+  validate $run sft_$name
 }
 
 "$@"
