@@ -26,6 +26,9 @@
 #   bash experiments/markov_base.sh rewording  # from the base's last checkpoint, 10k more steps: a rewording shift on
 #                                              # the instruction, isotropic noise on it, neither; validation chains
 #   bash experiments/markov_base.sh extend STEPS FROM  # the base's recipe continued from run FROM to STEPS steps
+#   bash experiments/markov_base.sh bottleneck  # from the committed base's weights, 10k steps decaying to the end:
+#                                               # with the task bottleneck on the instruction and without it;
+#                                               # validation chains, CALVIN's wording and the training wording
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -240,6 +243,21 @@ extend() {  # extend STEPS FROM: the base's last stretch (560 episodes, layout m
   resume_from $run $RUNS/sft/$2
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps $1 --layout-mixing
   validate $run sft_$name
+}
+
+bottleneck() {  # the wording costs the base 38 % (wording sft_markov_abc_more_100k_mixing): the instruction read
+  # through a task classifier (--task-bottleneck, trained by its cross-entropy too), against the same 10k steps without
+  # it. Both start from the committed base's exported weights with a fresh optimiser and a cosine decay, so that the
+  # run ends at a small rate (checkpoints 10k apart at a constant rate spread 1.64-2.01: extend)
+  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  for variant in bottleneck control; do
+    local run=$RUNS/sft/markov_abc_init100k_$variant extra=()
+    [ $variant = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
+    [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps 10000 \
+      --layout-mixing --lr-schedule cosine --init-from checkpoints/sft_markov_abc_mixing/policy.pt "${extra[@]}"
+    validate $run sft_markov_abc_init100k_$variant
+    wording sft_markov_abc_init100k_$variant
+  done
 }
 
 "$@"

@@ -297,6 +297,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                      help="the expert works in per-dimension standardised action units (saved with the policy)")
     sft.add_argument("--mask-padding", action="store_true",
                      help="leave a chunk's 'hold still' steps past its segment's end out of the loss")
+    sft.add_argument("--task-bottleneck", action="store_true",
+                     help="state backbone: read the instruction through a classifier over the recorded tasks, so "
+                          "a reworded sentence it recognises acts like its task's training wording")
+    sft.add_argument("--task-loss", type=float, default=0.0,
+                     help="weight of the bottleneck classifier's cross-entropy against each sample's task")
+    sft.add_argument("--init-from", type=Path, default=None,
+                     help="start a fresh run from this policy.pt's weights (a task bottleneck added now keeps its "
+                          "start)")
     parser.add_argument("--save-freq", type=int, default=None,
                         help="checkpoint every N steps (sft: default 1000; tempo/flower_rl: CheckpointCallback, off)")
     parser.add_argument("--threads", "--num-threads", type=int, default=None, help="torch threads (sft: 2, rl: 1)")
@@ -395,6 +403,8 @@ def main(argv=None) -> int:
                        layout_obs=False if args.no_layout else None, layout_mixing=args.layout_mixing,
                        expert=args.expert,
                        standardize_actions=args.standardize_actions, mask_padding=args.mask_padding,
+                       task_bottleneck=args.task_bottleneck, task_loss=args.task_loss,
+                       init_from=None if args.init_from is None else str(args.init_from),
                        policy_kwargs=args.policy_kwargs, save_every=args.save_freq, seed=args.seed,
                        threads=args.threads)
     try:

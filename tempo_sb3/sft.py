@@ -35,6 +35,8 @@ from tempo_sb3.progress import LoggedProgress
 
 CHECKPOINT, POLICY, CONFIG = "checkpoint.pt", "policy.pt", "sft_config.json"
 LR_SCHEDULES = ("constant", "cosine")
+# what a run started from another policy's weights (init_from) may add to it: these keep their start
+NEW_PARTS = ("backbone.instruction_bottleneck.",)
 
 
 @dataclass
@@ -63,6 +65,9 @@ class SFTConfig:
     expert: str = "flow"  # the action expert: "flow" (FLOWER's rectified flow) or "mse" (a regression head)
     standardize_actions: bool = False  # the expert works in per-dimension standardised action units
     mask_padding: bool = False  # a chunk's "hold still" steps past its segment's end are left out of the loss
+    task_bottleneck: bool = False  # state backbone: read the instruction through a task classifier (vla/instruction.py)
+    task_loss: float = 0.0  # weight of that classifier's cross-entropy against each sample's task, 0 = off
+    init_from: str | None = None  # a fresh run starts from this saved policy's weights (new parts keep their start)
     save_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -101,6 +106,15 @@ class SFTConfig:
             raise ValueError(f"ema must be in (0, 1), got {self.ema!r}")
         if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and self.minutes > 0):
             raise ValueError(f"minutes must be > 0 (or None: no time limit), got {self.minutes!r}")
+        if self.task_bottleneck and self.backbone != "state":
+            raise ValueError(f"task_bottleneck needs the state backbone, got backbone {self.backbone!r}")
+        if isinstance(self.task_loss, bool) or not isinstance(self.task_loss, (int, float)) or not self.task_loss >= 0:
+            raise ValueError(f"task_loss must be a number >= 0, got {self.task_loss!r}")
+        if self.task_loss and not self.task_bottleneck:
+            raise ValueError(f"task_loss={self.task_loss} trains the task bottleneck's classifier: it needs "
+                             "task_bottleneck=True")
+        if self.init_from is not None and not Path(self.init_from).is_file():
+            raise ValueError(f"init_from {self.init_from}: no such policy file")
         if not self.demos:
             raise ValueError("no demonstration folders given")
 
@@ -118,11 +132,15 @@ def random_shift(images: th.Tensor, pad: int, generator: th.Generator) -> th.Ten
 
 
 # --- the training loop -----------------------------------------------------------------------------------------
-def make_policy(config: SFTConfig, observation_space, action_space, env_options: dict | None = None):
+def make_policy(config: SFTConfig, observation_space, action_space, env_options: dict | None = None,
+                task_names: Sequence[str] = ()):
+    """The policy SFT trains; ``task_names``: the bottleneck's classes when ``config.task_bottleneck``."""
     from tempo_sb3.policies import VLAPolicy
 
     kwargs = dict(config.policy_kwargs)
     kwargs.setdefault("expert", config.expert)
+    if config.task_bottleneck:
+        kwargs["backbone_kwargs"] = {**kwargs.get("backbone_kwargs", {}), "instruction_classes": sorted(task_names)}
     if config.standardize_actions:
         kwargs["expert_kwargs"] = {**kwargs.get("expert_kwargs", {}), "standardize": True}
     if env_options:
@@ -141,6 +159,31 @@ def env_spaces(env_id: str, obs_mode: str, chunk: int, static_resolution: int = 
     spaces = env.observation_space, env.action_space
     env.close()
     return spaces
+
+
+def initialise_from(policy, path: str | Path) -> list[str]:
+    """Copy a saved policy's weights into ``policy`` (same spaces and parts; parts the saved one lacks, such as a
+    task bottleneck added now, keep their start, and nothing else may be missing). Returns the names of the
+    parameters left at their start."""
+    saved = load_torch(path)
+    if not isinstance(saved, dict) or "state_dict" not in saved:
+        raise ValueError(f"init_from {path} is not a saved VLAPolicy (policy.pt)")
+    try:
+        missing, unexpected = policy.load_state_dict(saved["state_dict"], strict=False)
+    except RuntimeError as error:  # a parameter of another shape: another observation layout or size
+        raise ValueError(f"init_from {path} was built for other spaces or sizes: {error}") from None
+    if unexpected:
+        raise ValueError(f"init_from {path} holds parameters this policy does not have: {unexpected[:5]}")
+    foreign = [name for name in missing if not name.startswith(NEW_PARTS)]
+    if foreign:
+        raise ValueError(f"init_from {path} lacks parameters of this policy beyond the parts it may add "
+                         f"{list(NEW_PARTS)}: {foreign[:5]}")
+    return list(missing)
+
+
+def recognition_loss(policy, lang: th.Tensor, classes: th.Tensor) -> th.Tensor:
+    """The task bottleneck's cross-entropy: its classifier's logits against each sample's task."""
+    return th.nn.functional.cross_entropy(policy.backbone.instruction_bottleneck.logits(lang), classes)
 
 
 def _to_tensors(obs: dict, actions: np.ndarray) -> tuple[dict, th.Tensor]:
@@ -202,7 +245,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
         previous = json.loads(config_path.read_text())
         # what runs made before these settings had
         defaults = {"action_history": 0, "targets": "executed", "layout_obs": None, "expert": "flow",
-                    "standardize_actions": False, "mask_padding": False}
+                    "standardize_actions": False, "mask_padding": False, "task_bottleneck": False}
         mismatched = {k for k in ("backbone", "chunk", "action_history", "policy_kwargs", "seed", *defaults)
                       if previous.get(k, defaults.get(k)) != asdict(config)[k]}
         if mismatched:
@@ -224,18 +267,26 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     # the recorded actions were added to this reference: the policy's actions must be too, wherever it runs
     reference = recorded["action_reference"]
     policy = make_policy(config, observation_space, action_space,
-                         env_options={"action_reference": reference} if reference != "target" else None)
+                         env_options={"action_reference": reference} if reference != "target" else None,
+                         task_names=dataset.task_names)
     features = policy.backbone.raw_features({k: th.as_tensor(v[:200_000]) for k, v in dataset.obs.items()})
     policy.backbone.set_normalization(features.mean(0).numpy(), features.std(0).numpy())
     if config.standardize_actions:
         flat = dataset.actions[dataset.masks]  # the real steps of every chunk, (N, action_dim)
         policy.expert.set_action_normalization(flat.mean(0), flat.std(0))
+    bottleneck = getattr(policy.backbone, "instruction_bottleneck", None)
+    task_class = None
+    if bottleneck is not None:
+        bottleneck.set_prototypes(dict(zip(dataset.task_names, dataset.paraphrases)))
+        task_class = th.as_tensor(bottleneck.class_index(dataset.task_names))  # dataset task index -> class
+    checkpoint = out / CHECKPOINT
+    if config.init_from is not None and not checkpoint.exists():
+        initialise_from(policy, config.init_from)
     ema = copy.deepcopy(policy) if config.ema else None
     # written once the inputs have been read: a run refused for its inputs leaves an earlier run's config alone
     atomic_write_json(config_path, {**asdict(config), "demos": list(map(str, config.demos))})
 
     rng, generator, step, before = np.random.default_rng(config.seed), th.Generator().manual_seed(config.seed), 0, 0.0
-    checkpoint = out / CHECKPOINT
     if checkpoint.exists():
         state = load_torch(checkpoint)
         policy.load_state_dict(state["policy"])
@@ -251,7 +302,7 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
     _restore_progress_rows(logger, earlier_rows)
 
     policy.set_training_mode(True)
-    start, losses = time.time(), []
+    start, losses, task_losses = time.time(), [], []
     columns = (TextColumn("SFT"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.4f}"),
                TimeElapsedColumn(), TimeRemainingColumn())
     with LoggedProgress(*columns, disable=not progress) as bar:
@@ -267,7 +318,11 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
                     obs[key] = random_shift(obs[key], config.augment_shift, generator)
             for group in policy.optimizer.param_groups:
                 group["lr"] = _learning_rate(config, step)
-            loss = policy.flow_loss(obs, actions, mask)
+            loss = flow = policy.flow_loss(obs, actions, mask)
+            if config.task_loss:
+                recognition = recognition_loss(policy, obs["lang"], task_class[dataset.tasks[index]])
+                loss = flow + config.task_loss * recognition
+                task_losses.append(recognition.item())
             if not th.isfinite(loss):  # stop before the step spoils the weights; the last checkpoint stays as it was
                 raise FloatingPointError(f"SFT loss is {loss.item()} at step {step + 1}: training stopped, "
                                          f"{checkpoint} (if any) holds the last good state")
@@ -280,11 +335,13 @@ def train_sft(config: SFTConfig, progress: bool = True) -> dict:
                     for p_ema, p in zip(ema.parameters(), policy.parameters()):
                         p_ema.lerp_(p, 1 - config.ema)
             step += 1
-            losses.append(loss.item())
+            losses.append(flow.item())
             bar.update(task, completed=step, loss=float(np.mean(losses[-50:])))
             if step % config.log_every == 0:
                 logger.record("sft/flow_loss", float(np.mean(losses[-config.log_every:])))
                 logger.record("sft/learning_rate", _learning_rate(config, step))
+                if task_losses:
+                    logger.record("sft/task_loss", float(np.mean(task_losses[-config.log_every:])))
                 logger.record("sft/step", step)
                 logger.dump(step)
             if step % config.save_every == 0:

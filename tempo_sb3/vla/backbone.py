@@ -12,7 +12,10 @@ Two backbones with one interface (``forward(obs) -> (B, n_tokens, token_dim)``, 
   it in the state too; ``egocentric=True`` reads every block and part relative to the TCP (a hand 3 cm left of the
   drawer handle looks the same in every layout), and ``film=True`` lets the instruction scale and shift the state
   MLP's hidden units (FiLM), so that the task conditions the whole state pathway and not one token;
-  ``state_layers=N`` gives the state MLP N hidden layers (1 by default; FiLM modulates the first).
+  ``state_layers=N`` gives the state MLP N hidden layers (1 by default; FiLM modulates the first);
+  ``instruction_classes=[task, ...]`` reads the instruction through a task-recognition bottleneck
+  (``tempo_sb3/vla/instruction.py``), so that a reworded sentence the classifier recognises conditions the state
+  pathway as its task's training wording does.
 
 The sentence encoder itself is not part of the backbone: it runs once per instruction (``envs.language``), and the
 embedding arrives in the observation. TEMPO keeps the backbone frozen and in eval mode.
@@ -24,6 +27,8 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from torch import nn
+
+from tempo_sb3.vla.instruction import InstructionBottleneck
 
 
 # Orientation entries (Euler angles) wrap at +-pi (the TCP's roll sits right at pi): they enter as sin and cos.
@@ -129,7 +134,7 @@ class StateBackbone(nn.Module):
 
     def __init__(self, observation_space: spaces.Dict, token_dim: int = 64, state_tokens: int = 3, hidden: int = 256,
                  heads: int = 4, layers: int = 1, scene_angles=None, egocentric: bool = False, film: bool = False,
-                 state_layers: int = 1):
+                 state_layers: int = 1, instruction_classes=None):
         super().__init__()
         _require_keys(observation_space, self.keys, type(self).__name__)
         if isinstance(state_layers, bool) or not isinstance(state_layers, int) or state_layers < 1:
@@ -157,6 +162,9 @@ class StateBackbone(nn.Module):
         self.state_deep = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(state_layers - 1))
         self.state_out = nn.Linear(hidden, state_tokens * token_dim)
         lang_dim = observation_space["lang"].shape[0]
+        # None by default, so that policies saved before the option load as they were
+        self.instruction_bottleneck = (None if instruction_classes is None
+                                       else InstructionBottleneck(lang_dim, instruction_classes))
         self.film_layer = nn.Linear(lang_dim, 2 * hidden) if self.film else None
         if self.film_layer is not None:  # start as the identity modulation: scale 1, shift 0
             nn.init.zeros_(self.film_layer.weight)
@@ -182,20 +190,27 @@ class StateBackbone(nn.Module):
     def set_normalization(self, mean, std) -> None:
         self.normalizer.set(mean, std)
 
-    def state_hidden(self, obs: dict) -> th.Tensor:
+    def instruction(self, obs: dict) -> th.Tensor:
+        """What the backbone reads of the instruction: the embedding, or its bottleneck's prototype mixture."""
+        lang = obs["lang"]
+        return lang if self.instruction_bottleneck is None else self.instruction_bottleneck(lang)
+
+    def state_hidden(self, obs: dict, instruction: th.Tensor | None = None) -> th.Tensor:
         """The state MLP's last hidden layer, (B, hidden); with FiLM the instruction scales and shifts every unit of
         the first."""
         hidden = nn.functional.gelu(self.state_in(self.normalizer(self.raw_features(obs))))
         if self.film_layer is not None:
-            scale, shift = self.film_layer(obs["lang"]).chunk(2, dim=-1)
+            instruction = self.instruction(obs) if instruction is None else instruction
+            scale, shift = self.film_layer(instruction).chunk(2, dim=-1)
             hidden = hidden * (1 + scale) + shift
         for layer in self.state_deep:
             hidden = nn.functional.gelu(layer(hidden))
         return hidden
 
     def forward(self, obs: dict) -> th.Tensor:
-        state = self.state_out(self.state_hidden(obs)).view(-1, self.state_tokens, self.token_dim)
-        lang = self.lang_in(obs["lang"])[:, None]
+        instruction = self.instruction(obs)
+        state = self.state_out(self.state_hidden(obs, instruction)).view(-1, self.state_tokens, self.token_dim)
+        lang = self.lang_in(instruction)[:, None]
         return self.fusion(th.cat([state, lang], dim=1))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
