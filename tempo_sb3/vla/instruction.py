@@ -29,9 +29,9 @@ PROTOTYPE_LOGIT_SCALE = 20.0
 
 
 def check_classes(classes) -> tuple[str, ...]:
-    if isinstance(classes, str) or not isinstance(classes, Sequence) or len(classes) < 2 \
+    if isinstance(classes, str) or not isinstance(classes, Sequence) or not classes \
             or not all(isinstance(c, str) and c for c in classes):
-        raise ValueError(f"instruction_classes must be a list of at least two task names, got {classes!r}")
+        raise ValueError(f"instruction_classes must be a non-empty list of task names, got {classes!r}")
     if len(set(classes)) != len(classes):
         raise ValueError(f"instruction_classes names a task twice: {list(classes)}")
     return tuple(classes)
