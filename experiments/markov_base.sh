@@ -10,6 +10,7 @@
 #   bash experiments/markov_base.sh dagger40k  # a DAgger round driven by the 40k-step base; from its checkpoint to
 #                                              # 70k steps with and without the round's frames, on validation chains
 #   bash experiments/markov_base.sh report NAME  # a run the validation chains chose, once on CALVIN's chains
+#   bash experiments/markov_base.sh reportwording NAME  # the same chains with a training instruction (the gap)
 #   bash experiments/markov_base.sh more       # 480 more ABC episodes (4x the frames); from the 40k checkpoint to
 #                                              # 70k steps on all of them, against the 70k control, validation chains
 #   bash experiments/markov_base.sh fitmore    # markov_fit on 80 and on 560 ABC episodes, scored held out and on its own
@@ -26,9 +27,9 @@
 #   bash experiments/markov_base.sh rewording  # from the base's last checkpoint, 10k more steps: a rewording shift on
 #                                              # the instruction, isotropic noise on it, neither; validation chains
 #   bash experiments/markov_base.sh extend STEPS FROM  # the base's recipe continued from run FROM to STEPS steps
-#   bash experiments/markov_base.sh bottleneck  # from the committed base's weights, 10k steps decaying to the end:
-#                                               # with the task bottleneck on the instruction and without it;
-#                                               # validation chains, CALVIN's wording and the training wording
+#   bash experiments/markov_base.sh bottleneck [SEED]  # from the committed base's weights, 10k steps decaying to
+#                                               # the end: with the task bottleneck on the instruction and without
+#                                               # it; validation chains, CALVIN's wording and the training wording
 # Result files of the expert measured at an earlier commit are under results/markov_expert/v1/ (docs/results.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -140,6 +141,11 @@ report() {  # report NAME: the run the validation chains chose, once on CALVIN's
     --n-chains 1000 --workers 2 --no-progress --json $R/eval_$1_D_1000.json
 }
 
+reportwording() {  # reportwording NAME: CALVIN's 1000 chains again, each subtask given its first training paraphrase
+  done_or $R/eval_$1_D_1000_train_wording.json || $PY evaluate.py --model $RUNS/sft/${1#sft_}/policy.pt --scene D \
+    --n-chains 1000 --instructions train --workers 2 --no-progress --json $R/eval_$1_D_1000_train_wording.json
+}
+
 more() {  # the fit overfits its 80 episodes (markov_fit: R^2 0.96 on them, 0.45 held out): 4x the episodes
   $PY -m envs.demos --scenes A B C --episodes 240 --seed 2 --out $DATA/markov_abc_s2 $REC &
   $PY -m envs.demos --scenes A B C --episodes 240 --seed 3 --out $DATA/markov_abc_s3 $REC; wait
@@ -248,15 +254,18 @@ extend() {  # extend STEPS FROM: the base's last stretch (560 episodes, layout m
 bottleneck() {  # the wording costs the base 38 % (wording sft_markov_abc_more_100k_mixing): the instruction read
   # through a task classifier (--task-bottleneck, trained by its cross-entropy too), against the same 10k steps without
   # it. Both start from the committed base's exported weights with a fresh optimiser and a cosine decay, so that the
-  # run ends at a small rate (checkpoints 10k apart at a constant rate spread 1.64-2.01: extend)
-  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3"
+  # run ends at a small rate (checkpoints 10k apart at a constant rate spread 1.64-2.01: extend). SEED (0 by
+  # default): the stretch's SFT seed (its batches and draws; the start weights are the same)
+  local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3" seed=${1:-0}
+  local suffix=$([ $seed = 0 ] || echo _s$seed)
   for variant in bottleneck control; do
-    local run=$RUNS/sft/markov_abc_init100k_$variant extra=()
+    local name=markov_abc_init100k_$variant$suffix extra=()
     [ $variant = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
-    [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $demos --out $run "${SFT[@]}" --steps 10000 \
-      --layout-mixing --lr-schedule cosine --init-from checkpoints/sft_markov_abc_mixing/policy.pt "${extra[@]}"
-    validate $run sft_markov_abc_init100k_$variant
-    wording sft_markov_abc_init100k_$variant
+    [ -e $RUNS/sft/$name/policy.pt ] || $PY train.py --algo sft --demos $demos --out $RUNS/sft/$name "${SFT[@]}" \
+      --steps 10000 --layout-mixing --lr-schedule cosine --seed $seed \
+      --init-from checkpoints/sft_markov_abc_mixing/policy.pt "${extra[@]}"
+    validate $RUNS/sft/$name sft_$name
+    wording sft_$name
   done
 }
 
