@@ -253,9 +253,9 @@ extend() {  # extend STEPS FROM: the base's last stretch (560 episodes, layout m
 
 bottleneck() {  # the wording costs the base 38 % (wording sft_markov_abc_more_100k_mixing): the instruction read
   # through a task classifier (--task-bottleneck, trained by its cross-entropy too), against the same 10k steps without
-  # it. Both start from the committed base's exported weights with a fresh optimiser and a cosine decay, so that the
-  # run ends at a small rate (checkpoints 10k apart at a constant rate spread 1.64-2.01: extend). SEED (0 by
-  # default): the stretch's SFT seed (its batches and draws; the start weights are the same)
+  # it. Both start from the 100k-step base's exported weights (mixing's run) with a fresh optimiser and a cosine
+  # decay, so that the run ends at a small rate (checkpoints 10k apart at a constant rate spread 1.64-2.01:
+  # extend). SEED (0 by default): the stretch's SFT seed (its batches and draws; the start weights are the same)
   local demos="$DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 $DATA/markov_abc_s3" seed=${1:-0}
   local suffix=$([ $seed = 0 ] || echo _s$seed)
   for variant in bottleneck control; do
@@ -263,7 +263,7 @@ bottleneck() {  # the wording costs the base 38 % (wording sft_markov_abc_more_1
     [ $variant = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
     [ -e $RUNS/sft/$name/policy.pt ] || $PY train.py --algo sft --demos $demos --out $RUNS/sft/$name "${SFT[@]}" \
       --steps 10000 --layout-mixing --lr-schedule cosine --seed $seed \
-      --init-from checkpoints/sft_markov_abc_mixing/policy.pt "${extra[@]}"
+      --init-from $RUNS/sft/markov_abc_more_100k_mixing/policy.pt "${extra[@]}"
     validate $RUNS/sft/$name sft_$name
     wording sft_$name
   done
