@@ -6,7 +6,7 @@ SFT against TEMPO under CALVIN's protocol (what ``make demo`` runs).
     python demo.py --timesteps 3000 --n-chains 200 --seed 1 --out runs/demo_long
 
 Stages (each prints its own progress):
-1. evaluate the SFT policy (``--sft``, default ``checkpoints/sft_markov_abc_mixing/policy.pt``) on the first
+1. evaluate the SFT policy (``--sft``, default ``checkpoints/sft_markov_abc_bottleneck/policy.pt``) on the first
    ``--n-chains`` evaluation chains of scene D;
 2. post-train it with TEMPO (``zoo_configs/tempo.yml``'s entry for CalvinReplica-D-v0, with the short-run settings
    of ``DEMO_SETTINGS``) for ``--timesteps`` chunks and save ``OUT/tempo.zip`` (TensorBoard in ``OUT/tb``);
@@ -38,7 +38,7 @@ from tempo_cli.evaluate import make_env, make_policy
 from tempo_cli.train import ZOO_KEYS, check_config
 
 ENV_ID = "CalvinReplica-D-v0"
-DEFAULT_SFT = CHECKPOINTS / "sft_markov_abc_mixing" / "policy.pt"
+DEFAULT_SFT = CHECKPOINTS / "sft_markov_abc_bottleneck" / "policy.pt"
 # A short run must let the actors move within it: fewer collection steps before learning and a shorter critic
 # warm-up than the full recipe's, and a smaller batch (each update runs the flow expert's Euler steps). Measured
 # from the first base (docs/results.md, "make demo timings"): with bc_q_floor 1e-6 the 1000-chunk run fell from

@@ -4,7 +4,7 @@
     python evaluate.py --policy random --scene D --n-chains 100 --json results.json
     python evaluate.py --policy expert --scene D --n-chains 1000 --workers 2 --json expert.json
 
-    python evaluate.py --model checkpoints/sft_markov_abc_mixing/policy.pt --scene D --n-chains 1000 --workers 2
+    python evaluate.py --model checkpoints/sft_markov_abc_bottleneck/policy.pt --scene D --n-chains 1000 --workers 2
     python evaluate.py --model runs/sft/candidate/policy.pt --validation-seed 0 --n-chains 200 --workers 2
 
     python evaluate.py --env BlockSlide-v0 --model runs/sft_state_blockslide/policy.pt --trials 100

@@ -2,7 +2,7 @@
 """Record demonstrations on the CALVIN replica: ``python -m envs.demos`` plus policy-driven ("DAgger") play data.
 
     python record.py --scenes A B C --episodes 60 --out data/markov_abc_dagger --seed 21 --dagger \\
-        --perturb-policy checkpoints/sft_markov_abc_mixing/policy.pt --expert markov --action-reference clamped \\
+        --perturb-policy checkpoints/sft_markov_abc_bottleneck/policy.pt --expert markov --action-reference clamped \\
         --layout-obs
     python record.py --scenes D --episodes 100 --out data/play_d --seed 1          # = python -m envs.demos ...
 

@@ -83,7 +83,7 @@ class LatentCollector(OffPolicyAlgorithm):
         elif _init_setup_model:  # (``load`` builds the model without it, then reads the saved weights)
             warnings.warn(f"{type(self).__name__} without pretrained= post-trains a randomly initialised VLAPolicy; "
                           f"pass the SFT policy to start from (the committed base: "
-                          f"pretrained='checkpoints/sft_markov_abc_mixing/policy.pt')", UserWarning, stacklevel=3)
+                          f"pretrained='checkpoints/sft_markov_abc_bottleneck/policy.pt')", UserWarning, stacklevel=3)
         super().__init__(policy, env, learning_rate=critic_lr, buffer_size=buffer_size,
                          learning_starts=learning_starts, batch_size=batch_size, tau=tau, gamma=gamma,
                          train_freq=train_freq, gradient_steps=gradient_steps, n_steps=positive_int("n_steps", n_steps),

@@ -1,7 +1,7 @@
 """TEMPO: semantic-action decoupled, two-timescale TD3 post-training of a VLA policy (§III of the paper).
 
     env = gym.make("CalvinReplica-D-v0", obs_mode="state", action_chunk=10, action_reference="clamped", layout_obs=True)
-    model = TEMPO("VLAPolicy", env, pretrained="checkpoints/sft_markov_abc_mixing/policy.pt", update_ratio="5:1")
+    model = TEMPO("VLAPolicy", env, pretrained="checkpoints/sft_markov_abc_bottleneck/policy.pt", update_ratio="5:1")
     model.learn(4000)
 
 The shared collector (tempo_sb3/collector.py) runs the policy h -> z -> a with exploration noise on z and on the

@@ -5,7 +5,7 @@ CalvinReplica-D-v0:
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
+  pretrained: '../checkpoints/sft_markov_abc_bottleneck/policy.pt'
   policy_delay: 2
   buffer_size: 100000
   learning_starts: 500

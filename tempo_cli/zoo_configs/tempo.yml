@@ -9,7 +9,7 @@ CalvinReplica-D-v0:
   policy: 'VLAPolicy'
   # the base's env: relative actions added to the clamped target, and the layout a perception module would report
   env_kwargs: {obs_mode: state, action_chunk: 10, action_reference: clamped, layout_obs: true}
-  pretrained: '../checkpoints/sft_markov_abc_mixing/policy.pt'
+  pretrained: '../checkpoints/sft_markov_abc_bottleneck/policy.pt'
   update_ratio: '5:1'           # rho = f_a / f_s (eq. 14): d_s = 10 with N_a = N_s = 1, d_a = 2
   n_action_updates: 1
   n_semantic_updates: 1

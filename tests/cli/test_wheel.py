@@ -60,8 +60,8 @@ def test_the_wheel_holds_the_tools_their_defaults_and_the_embeddings(wheel):
         (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
         scripts = archive.read(entry_points).decode()
     for path in ("tempo_cli/train.py", "tempo_cli/zoo_configs/tempo.yml", "tempo_cli/zoo_configs/flower_rl.yml",
-                 "tempo_cli/checkpoints/sft_markov_abc_mixing/policy.pt",
-                 "tempo_cli/checkpoints/sft_markov_abc_mixing/policy.pt.sha256",
+                 "tempo_cli/checkpoints/sft_markov_abc_bottleneck/policy.pt",
+                 "tempo_cli/checkpoints/sft_markov_abc_bottleneck/policy.pt.sha256",
                  "envs/data/instructions.json", "envs/data/instruction_embeddings.npz", "tempo_sb3/zoo.py"):
         assert path in names, f"{path} is not in {wheel.name}"
     assert all(f"{script} = " in scripts for script in SCRIPTS), scripts

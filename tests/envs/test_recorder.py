@@ -127,7 +127,7 @@ def test_policy_driven_segments_start_with_the_policy_then_the_expert(tmp_path):
 
     from tempo_sb3.policies import load_model
 
-    policy_path = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
+    policy_path = ROOT / "checkpoints" / "sft_markov_abc_bottleneck" / "policy.pt"
     with pytest.raises(ValueError, match="trained under action_reference='clamped'; this recording uses 'target'"):
         demos.record(tmp_path / "run", ["D"], episodes=1, perturb_policy=policy_path, load_policy=load_model, **SMALL)
     assert not (tmp_path / "run" / demos.MANIFEST).exists()
@@ -232,7 +232,7 @@ def test_bad_arguments_give_one_clear_error(argv, message, tmp_path, capsys):
 
 def test_perturb_policy_needs_record_py(tmp_path, capsys, monkeypatch):
     # python -m envs.demos has no policy loader: --perturb-policy is a usage error pointing at record.py ...
-    policy_path = ROOT / "checkpoints" / "sft_markov_abc_mixing" / "policy.pt"
+    policy_path = ROOT / "checkpoints" / "sft_markov_abc_bottleneck" / "policy.pt"
     argv = ["--episodes", "1", "--out", str(tmp_path / "out"), "--perturb-policy", str(policy_path)]
     with pytest.raises(SystemExit) as exit_info:
         demos.parse_args(argv)
