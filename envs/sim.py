@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import sys
+import weakref
 
 import numpy as np
 
@@ -34,6 +36,20 @@ class Client(bullet_client.BulletClient):
             self.__dict__[name] = attribute
         return attribute
 
+    def disconnect(self) -> None:
+        """Disconnect once and mark the client closed. BulletClient's ``__del__`` then has nothing left to do: run
+        at interpreter exit with the connection open, it prints a traceback (its ``except pybullet.error`` names a
+        module already torn down)."""
+        if self._client >= 0:
+            pybullet.disconnect(physicsClientId=self._client)
+            self._client = -1
+
+
+def _disconnect_if_alive(client_ref) -> None:
+    client = client_ref()
+    if client is not None:
+        client.disconnect()
+
 
 def make_client(gui: bool = False) -> Client:
     """A headless client, or with ``gui`` PyBullet's own window (``render_mode="human"``; needs a display)."""
@@ -42,6 +58,9 @@ def make_client(gui: bool = False) -> Client:
                          "set; use render_mode='rgb_array' (frames as arrays) on a headless machine")
     with c_output_silenced(stdout=True):  # connecting with empty options prints "argv[0]=" on stdout
         client = Client(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+    # an env never closed (a worker process, a script that just ends) disconnects before the interpreter tears its
+    # modules down, not in BulletClient's destructor after (see Client.disconnect)
+    atexit.register(_disconnect_if_alive, weakref.ref(client))
     client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
     client.setTimeStep(1.0 / PHYSICS_HZ)
     client.setGravity(0, 0, -9.8)

@@ -64,3 +64,12 @@ with c_output_silenced(stdout=False, stderr=True):
     assert result.stdout == "shown on stdout\n"
     assert "hidden banner" not in result.stderr
     assert "ModuleNotFoundError: No module named 'a_module_that_does_not_exist'" in result.stderr
+
+
+def test_evaluation_worker_processes_exit_without_a_traceback():
+    # Each worker's env is never closed; PyBullet's client used to disconnect in its destructor after the
+    # interpreter had torn pybullet down, printing "Exception ignored ... TypeError" once per worker.
+    result = _run("", "evaluate.py", "--policy", "random", "--scene", "D", "--n-chains", "2", "--workers", "2",
+                  "--obs-mode", "state", "--no-progress")
+    assert result.returncode == 0, result.stderr
+    assert "Exception ignored" not in result.stderr and "Traceback" not in result.stderr, result.stderr
