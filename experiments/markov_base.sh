@@ -18,8 +18,9 @@
 #   bash experiments/markov_base.sh mixing     # from the 560-episode run's 70k checkpoint, 30k more steps with
 #                                              # layout mixing and without it, on validation chains
 #   bash experiments/markov_base.sh layoutcode NAME...  # experiments/layout_code.py for each run, validation chains
-#   bash experiments/markov_base.sh fast SEED  # from scratch in one stretch: the 560 episodes, layout mixing from the
-#                                              # first step, 45k steps with a cosine decay (<= 60 min), validation chains
+#   bash experiments/markov_base.sh fast SEED [bottleneck]  # from scratch in one stretch: the 560 episodes, layout
+#                                              # mixing from the first step, 45k steps with a cosine decay (<= 60 min),
+#                                              # validation chains; bottleneck: with --task-bottleneck --task-loss 1 too
 #   bash experiments/markov_base.sh staged SEED  # the committed base's three stretches (longer, more, mixing) again
 #                                              # with SFT seed SEED, validation chains
 #   bash experiments/markov_base.sh wording NAME  # the validation chains again with the training wording: the gap
@@ -184,13 +185,19 @@ layoutcode() {  # layoutcode NAME...: does the run read the scene off the layout
   done
 }
 
-fast() {  # fast SEED: the base's data and layout mixing in one run from scratch that fits SFT's 60 minutes; the
-  # 100k-step base took three stretches and about 2 h 17 min. A constant rate had not converged at 70k steps on these
-  # episodes, so the rate decays (cosine) to end the budget converged.
-  local run=$RUNS/sft/markov_abc_fast_s$1
+fast() {  # fast SEED [bottleneck]: the base's data and layout mixing in one run from scratch that fits SFT's 60
+  # minutes; the 100k-step base took three stretches and about 2 h 17 min. A constant rate had not converged at 70k
+  # steps on these episodes, so the rate decays (cosine) to end the budget converged. bottleneck: the instruction
+  # read through the task classifier from the first step (the committed base's last stretch adds it)
+  local name=markov_abc_fast${2:+_$2}_s$1 extra=()
+  [ "${2:-}" = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
+  [ -n "${2:-}" ] && [ "$2" != bottleneck ] && { echo "fast: unknown variant $2 (bottleneck or none)" >&2; return 2; }
+  local run=$RUNS/sft/$name
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
-    $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1
-  validate $run sft_markov_abc_fast_s$1
+    $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1 \
+    "${extra[@]}"
+  validate $run sft_$name
+  wording sft_$name
 }
 
 staged() {  # staged SEED: the committed base (SFT seed 0) made again with another seed, stretch by stretch as it was:
