@@ -24,7 +24,7 @@
 #   bash experiments/markov_base.sh staged SEED  # the committed base's three stretches (longer, more, mixing) again
 #                                              # with SFT seed SEED, validation chains
 #   bash experiments/markov_base.sh wording NAME  # the validation chains again with the training wording: the gap
-#   bash experiments/markov_base.sh dd         # D->D: the base's recipe (40k steps) on scene-D recordings
+#   bash experiments/markov_base.sh dd         # D->D: the one-stretch recipe (fast 0 bottleneck) on scene-D recordings
 #   bash experiments/markov_base.sh rewording  # from the base's last checkpoint, 10k more steps: a rewording shift on
 #                                              # the instruction, isotropic noise on it, neither; validation chains
 #   bash experiments/markov_base.sh extend STEPS FROM  # the base's recipe continued from run FROM to STEPS steps
@@ -221,14 +221,16 @@ wording() {  # wording NAME: the held-out wording's cost, the same validation ch
     --n-chains 200 --instructions train --workers 2 --no-progress --json $out
 }
 
-dd() {  # D->D: as many scene-D episodes as the base had ABC ones, its 40k-step recipe, validation and CALVIN's chains
+dd() {  # D->D: 160 scene-D episodes, the one-stretch recipe with the task classifier (fast SEED bottleneck: 45k
+  # steps, cosine; layout mixing has nothing to vary in one scene's layout, kept so that the recipe is the same),
+  # validation chains, both wordings; CALVIN's chains with `report sft_markov_d_fast_bottleneck_s0`
   $PY -m envs.demos --scenes D --episodes 80 --seed 10 --out $DATA/markov_d $REC &
   $PY -m envs.demos --scenes D --episodes 80 --seed 11 --out $DATA/markov_d_s1 $REC; wait
-  [ -e $RUNS/sft/markov_d_40k/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_d $DATA/markov_d_s1 \
-    --out $RUNS/sft/markov_d_40k "${SFT[@]}" --steps 40000
-  validate $RUNS/sft/markov_d_40k sft_markov_d_40k 1000  # 200 chains resolve about 0.2 (docs/results.md)
-  done_or $R/eval_sft_markov_d_40k_D_1000.json || $PY evaluate.py --model $RUNS/sft/markov_d_40k/policy.pt --scene D \
-    --n-chains 1000 --workers 2 --no-progress --json $R/eval_sft_markov_d_40k_D_1000.json
+  local run=$RUNS/sft/markov_d_fast_bottleneck_s0
+  [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_d $DATA/markov_d_s1 --out $run "${SFT[@]}" \
+    --steps 45000 --layout-mixing --lr-schedule cosine --seed 0 --task-bottleneck --task-loss 1
+  validate $run sft_markov_d_fast_bottleneck_s0
+  wording sft_markov_d_fast_bottleneck_s0
 }
 
 rewording() {  # the held-out wording costs the base a third of its score (wording sft_markov_abc_more_100k_mixing):
