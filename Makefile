@@ -29,6 +29,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/update_cost.py
+	$(PY) benchmarks/sft_step.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
