@@ -34,6 +34,7 @@ from sklearn.linear_model import LogisticRegression
 from envs.language import EVAL_INSTRUCTIONS, TASK_NAMES, TRAIN_INSTRUCTIONS, embed_instruction
 from tempo_sb3.demo_dataset import embedding_noise, rewording_shift
 from tempo_sb3.model_files import atomic_write_json
+from tempo_sb3.sft import SFTConfig
 from tempo_sb3.vla.instruction import InstructionBottleneck
 
 FOLDS = 6  # twelve paraphrases per task, two left out per fold
@@ -47,15 +48,17 @@ def nearest_mean(train: np.ndarray, seed: int) -> InstructionBottleneck:
 
 
 def sft_ce(train: np.ndarray, seed: int, augment=None, steps: int = 10_000) -> InstructionBottleneck:
-    """From the nearest-mean start, SFT's cross-entropy with its optimiser (AdamW 3e-4, weight decay 1e-4) on
-    batches of 128 random (task, paraphrase) pairs; ``augment(rng, lang, train)`` moves each batch's embeddings."""
+    """From the nearest-mean start, SFT's cross-entropy with SFT's default optimiser settings (AdamW, its rate and
+    weight decay) on batches of SFT's size of random (task, paraphrase) pairs; ``augment(rng, lang, train)`` moves
+    each batch's embeddings."""
     bottleneck = nearest_mean(train, seed)
-    optimiser = th.optim.AdamW(bottleneck.classifier.parameters(), lr=3e-4, weight_decay=1e-4)
+    optimiser = th.optim.AdamW(bottleneck.classifier.parameters(), lr=SFTConfig.lr,
+                               weight_decay=SFTConfig.weight_decay)
     rng = np.random.default_rng(seed)
     n_tasks, n_paraphrases = train.shape[:2]
     for _ in range(steps):
-        tasks = rng.integers(n_tasks, size=128)
-        lang = train[tasks, rng.integers(n_paraphrases, size=128)]
+        tasks = rng.integers(n_tasks, size=SFTConfig.batch_size)
+        lang = train[tasks, rng.integers(n_paraphrases, size=SFTConfig.batch_size)]
         if augment is not None:
             lang = augment(rng, lang, train)
         loss = th.nn.functional.cross_entropy(bottleneck.logits(th.as_tensor(lang)), th.as_tensor(tasks))

@@ -66,6 +66,8 @@ fit() {  # 100 + 20 fresh D episodes (the training half in two processes), three
 
 SFT=(--backbone state --targets expert --standardize-actions --mask-padding --steps 12500 --threads ${THREADS:-2} --ema 0.999
      --no-progress --policy-kwargs '{"backbone_kwargs": {"egocentric": true, "film": true}}')
+ONE_STRETCH=(--steps 45000 --layout-mixing --lr-schedule cosine)  # fast's schedule, also dd's
+CLASSIFIER=(--task-bottleneck --task-loss 1)  # the instruction read through the task classifier
 
 base() {  # ABC -> D: recordings on A, B, C with the Markov expert, SFT, evaluation on all 1000 chains of D
   $PY -m envs.demos --scenes A B C --episodes 80 --seed 0 --out $DATA/markov_abc $REC &
@@ -189,13 +191,15 @@ fast() {  # fast SEED [bottleneck]: the base's data and layout mixing in one run
   # minutes; the 100k-step base took three stretches and about 2 h 17 min. A constant rate had not converged at 70k
   # steps on these episodes, so the rate decays (cosine) to end the budget converged. bottleneck: the instruction
   # read through the task classifier from the first step (the committed base's last stretch adds it)
-  local name=markov_abc_fast${2:+_$2}_s$1 extra=()
-  [ "${2:-}" = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
-  [ -n "${2:-}" ] && [ "$2" != bottleneck ] && { echo "fast: unknown variant $2 (bottleneck or none)" >&2; return 2; }
+  case "${2:-}" in
+    "") local extra=() ;;
+    bottleneck) local extra=("${CLASSIFIER[@]}") ;;
+    *) echo "fast: unknown variant $2 (bottleneck or none)" >&2; return 2 ;;
+  esac
+  local name=markov_abc_fast${2:+_$2}_s$1
   local run=$RUNS/sft/$name
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_abc $DATA/markov_abc_s1 $DATA/markov_abc_s2 \
-    $DATA/markov_abc_s3 --out $run "${SFT[@]}" --steps 45000 --layout-mixing --lr-schedule cosine --seed $1 \
-    "${extra[@]}"
+    $DATA/markov_abc_s3 --out $run "${SFT[@]}" "${ONE_STRETCH[@]}" --seed $1 "${extra[@]}"
   validate $run sft_$name
   wording sft_$name
 }
@@ -228,7 +232,7 @@ dd() {  # D->D: 160 scene-D episodes, the one-stretch recipe with the task class
   $PY -m envs.demos --scenes D --episodes 80 --seed 11 --out $DATA/markov_d_s1 $REC; wait
   local run=$RUNS/sft/markov_d_fast_bottleneck_s0
   [ -e $run/policy.pt ] || $PY train.py --algo sft --demos $DATA/markov_d $DATA/markov_d_s1 --out $run "${SFT[@]}" \
-    --steps 45000 --layout-mixing --lr-schedule cosine --seed 0 --task-bottleneck --task-loss 1
+    "${ONE_STRETCH[@]}" --seed 0 "${CLASSIFIER[@]}"
   validate $run sft_markov_d_fast_bottleneck_s0
   wording sft_markov_d_fast_bottleneck_s0
 }
@@ -269,7 +273,7 @@ bottleneck() {  # the wording costs the base 38 % (wording sft_markov_abc_more_1
   local suffix=$([ $seed = 0 ] || echo _s$seed)
   for variant in bottleneck control; do
     local name=markov_abc_init100k_$variant$suffix extra=()
-    [ $variant = bottleneck ] && extra=(--task-bottleneck --task-loss 1)
+    [ $variant = bottleneck ] && extra=("${CLASSIFIER[@]}")
     [ -e $RUNS/sft/$name/policy.pt ] || $PY train.py --algo sft --demos $demos --out $RUNS/sft/$name "${SFT[@]}" \
       --steps 10000 --layout-mixing --lr-schedule cosine --seed $seed \
       --init-from $RUNS/sft/markov_abc_more_100k_mixing/policy.pt "${extra[@]}"
